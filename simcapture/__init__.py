@@ -1,0 +1,1 @@
+"""simcapture: capture simulator."""

@@ -1,0 +1,187 @@
+"""Atomic file output and image I/O shared by every stage.
+
+Every file the project writes goes through :func:`atomic_path`: the data is written to a temporary
+name in the destination folder, flushed to disk (``fsync``) and then renamed over the final name
+with :func:`os.replace`, which is atomic on POSIX file systems. A crash, ``kill -9`` or Ctrl-C leaves
+either the old file or the new one, never a half-written file under the final name. Temporary files
+carry the suffix ``.partial`` so that a cleanup (e.g. the dataset job's resume) can find leftovers.
+
+EXR files are written with the OpenEXR package (float32, ZIP compression); PNGs with imageio (scikit-image's I/O backend).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator, Mapping
+
+import numpy as np
+
+__all__ = [
+    "PARTIAL_SUFFIX",
+    "OutputError",
+    "atomic_path",
+    "ensure_writable_dir",
+    "write_exr",
+    "read_exr",
+    "write_png",
+    "write_json",
+    "read_json",
+]
+
+PARTIAL_SUFFIX = ".partial"
+
+
+class OutputError(OSError):
+    """An output folder or file that cannot be written (permission, disk full, not a folder)."""
+
+
+def ensure_writable_dir(path: str | os.PathLike) -> Path:
+    """Create ``path`` (and parents) and check that files can be created in it.
+
+    Raises
+    ------
+    OutputError
+        Naming the folder and the reason, when it cannot be created or written.
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(f"output folder {str(path)!r} exists and is not a folder") from None
+    except OSError as exc:
+        raise OutputError(f"cannot create output folder {str(path)!r}: {exc.strerror}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise OutputError(f"output folder {str(path)!r} is not writable (check its permissions)")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success rename it to ``path`` atomically.
+
+    On any exception (including ``KeyboardInterrupt``) the temporary file is removed and ``path``
+    is left untouched.
+    """
+    path = Path(path)
+    ensure_writable_dir(path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix + PARTIAL_SUFFIX, dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def _channel_dict(data: np.ndarray | Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    if isinstance(data, Mapping):
+        out = {str(k): np.ascontiguousarray(v, dtype=np.float32) for k, v in data.items()}
+    else:
+        arr = np.asarray(data, dtype=np.float32)
+        if arr.ndim == 2:
+            out = {"Y": arr}
+        elif arr.ndim == 3 and arr.shape[2] in (1, 3, 4):
+            names = {1: "Y", 3: "RGB", 4: "RGBA"}[arr.shape[2]]
+            out = {n: np.ascontiguousarray(arr[..., i]) for i, n in enumerate(names)}
+        else:
+            raise ValueError(f"write_exr: expected an (H, W), (H, W, 1|3|4) array or a dict of channels, got shape {arr.shape}")
+    shapes = {v.shape for v in out.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise ValueError(f"write_exr: all channels must be 2-D of one shape, got {sorted(shapes)}")
+    return out
+
+
+def write_exr(path: str | os.PathLike, data: np.ndarray | Mapping[str, np.ndarray],
+              header: Mapping[str, str] | None = None) -> Path:
+    """Write float32 channels to an OpenEXR file atomically.
+
+    Parameters
+    ----------
+    data
+        ``(H, W)`` (channel ``Y``), ``(H, W, 3)`` (``R, G, B``), ``(H, W, 4)`` (``R, G, B, A``) or a dict
+        of channel name -> ``(H, W)`` array.
+    header
+        Extra string attributes stored in the EXR header (e.g. units).
+    """
+    import OpenEXR
+
+    channels = _channel_dict(data)
+    hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for k, v in (header or {}).items():
+        hdr[str(k)] = str(v)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(hdr, channels) as f:
+            f.write(str(tmp))
+    return path
+
+
+def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read every channel of an EXR file as float32 arrays keyed by channel name.
+
+    Multi-channel groups are split: ``R, G, B`` are returned as ``"R"``, ``"G"``, ``"B"`` and, for
+    convenience, stacked as ``"RGB"`` of shape ``(H, W, 3)``.
+    """
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"EXR file {str(path)!r} does not exist")
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            chans = {name: np.array(ch.pixels, dtype=np.float32) for name, ch in f.channels().items()}
+    except Exception as exc:  # OpenEXR raises bare RuntimeError on corrupt data
+        raise ValueError(f"cannot read EXR file {str(path)!r}: {exc}") from None
+    if all(c in chans for c in "RGB"):
+        chans["RGB"] = np.stack([chans["R"], chans["G"], chans["B"]], axis=-1)
+    return chans
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
+    """Write an image with values in [0, 1] (float) or uint8/uint16 as PNG, atomically."""
+    import imageio.v3 as iio  # scikit-image's own image I/O backend
+
+    img = np.asarray(image)
+    if img.dtype.kind == "f":
+        img = np.round(np.clip(np.nan_to_num(img, nan=0.0), 0.0, 1.0) * 255.0).astype(np.uint8)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        iio.imwrite(str(tmp), img, extension=".png")
+    return path
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_json(path: str | os.PathLike, obj) -> Path:
+    """Write ``obj`` as indented JSON atomically (numpy scalars/arrays and paths are converted)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, default=_json_default, allow_nan=False) + "\n")
+    return path
+
+
+def read_json(path: str | os.PathLike):
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"JSON file {str(path)!r} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"JSON file {str(path)!r} is not valid JSON: {exc}") from None
