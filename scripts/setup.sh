@@ -34,11 +34,22 @@ if ! have_llvm; then
 fi
 
 # the test environment is a superset of the base one
+# 2. the test suite drives the reconstruction viewer page in headless Chromium (Debian's package).
+if [ "$extras" = test ] && ! command -v chromium >/dev/null; then
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    log "installing chromium (viewer page test)"
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
+      || log "WARNING: could not install chromium: the viewer browser test will be skipped"
+  else
+    log "WARNING: chromium missing and no root apt-get: the viewer browser test will be skipped"
+  fi
+fi
+
 if [ -f "$stamp" ] || { [ -z "$extras" ] && [ -f "$VENV/.simcapture-setup-$hash-test" ]; }; then
   log "environment up to date ($VENV)"; exit 0
 fi
 
-# 2. venv; torch==2.13.0 FIRST (the CPU build on local disk) so no dependency pulls a CUDA torch.
+# 3. venv; torch==2.13.0 FIRST (the CPU build on local disk) so no dependency pulls a CUDA torch.
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 pip() { "$VENV/bin/python" -m pip "$@"; }
 pip install -q --upgrade pip >/dev/null
