@@ -88,7 +88,7 @@ def _channel_dict(data: np.ndarray | Mapping[str, np.ndarray]) -> dict[str, np.n
     else:
         arr = np.asarray(data, dtype=np.float32)
         if arr.ndim == 2:
-            out = {"Y": arr}
+            out = {"Y": np.ascontiguousarray(arr)}
         elif arr.ndim == 3 and arr.shape[2] in (1, 3, 4):
             names = {1: "Y", 3: "RGB", 4: "RGBA"}[arr.shape[2]]
             out = {n: np.ascontiguousarray(arr[..., i]) for i, n in enumerate(names)}
