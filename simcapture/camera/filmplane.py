@@ -1,0 +1,338 @@
+r"""Film-plane camera: a Mitsuba sensor that sits where the film is and looks through a lens.
+
+The sensor samples a point on the film and a point on the lens' exit aperture (a disc) and returns
+the ray from the first to the second with the radiometric weight of that pair of points:
+
+.. math::
+
+    E(\mathbf{x}_f) = \int_{A} L(\mathbf{x}_f \to \mathbf{x}_a)
+        \frac{\cos\theta_f \cos\theta_a}{\lVert \mathbf{x}_a-\mathbf{x}_f\rVert^2}\, dA
+    \;\approx\; L \,\frac{\cos\theta_f\cos\theta_a}{d^2}\, A \quad (\text{one sample, } p = 1/A)
+
+Film and aperture are both perpendicular to the optical axis, so :math:`\cos\theta_f = \cos\theta_a
+= |d_z|/d`. With a box reconstruction filter a pixel's value is then the **irradiance on the film**
+(W·m⁻²·nm⁻¹ when the scene's radiance is W·sr⁻¹·m⁻²·nm⁻¹; the mm of the scene cancel in
+:math:`A/d^2`). Vignetting by the aperture, the cos⁴ law and the relative illumination of a real lens
+come out of the geometry; nothing is normalised away.
+
+Coordinates (camera frame, mm, ``to_world`` maps it to the scene): the lens' first vertex at z = 0,
+light from the scene travels +z, the film plane at ``z = sensor_z``. The film is read out rotated by
+180° as a real camera does (an image is formed upside down): output pixel column u (left to right)
+images the scene's +x side... mapping film sample ``(u, v)`` to the film point
+``((0.5-u)·W, (v-0.5)·H, sensor_z)``. The image therefore appears upright and unmirrored to a viewer
+standing behind the camera and looking along -z with +y up (+x to the right).
+
+Lens modes
+----------
+``mesh``
+    A real lens is a dielectric mesh in the scene (``simcapture.optics`` tessellation). The sensor
+    only shoots rays from the film to its exit aperture: the back clear-aperture disc at
+    ``aperture_z`` of radius ``aperture_diameter/2``. Rays that do not pass the lens are stopped by
+    the scene's aperture-stop geometry.
+``ideal``
+    An aberration-free thin lens of focal length ``focal_length`` and diameter
+    ``aperture_diameter`` in the plane ``aperture_z``, implemented analytically: a ray that reaches
+    the lens at height **h** leaves with its slope changed by ``-h/f`` (per unit travel along the
+    axis), so every ray from a film point meets at the conjugate point of the Gaussian lens
+    equation 1/o + 1/s = 1/f (s = ``sensor_z - aperture_z``). An optional radial remap of the film
+    point (``distortion_g0`` .. ``distortion_k3``) gives the ideal lens another lens' chief-ray
+    mapping (used for pixel-aligned ground truth); the radiometric weight always uses the true film
+    point.
+``pinhole``
+    A circular hole of diameter ``aperture_diameter`` at ``aperture_z``: rays go straight on.
+
+.. pluginparameters::
+
+ * - lens_mode
+   - |string|
+   - ``mesh``, ``ideal`` or ``pinhole`` (Default: ``mesh``)
+ * - sensor_z
+   - |float|
+   - Film plane z in the camera frame, mm; must exceed ``aperture_z`` (Default: required)
+   - |exposed|
+ * - pixel_pitch_um
+   - |float|
+   - Pixel pitch, µm; the film measures ``film.size() * pitch`` (Default: 5.97, Sony ILCE-7M2)
+   - |exposed|
+ * - aperture_z
+   - |float|
+   - z of the sampled aperture disc (mesh: exit aperture plane; ideal: lens plane; pinhole: hole), mm
+     (Default: 0)
+   - |exposed|
+ * - aperture_diameter
+   - |float|
+   - Diameter of the sampled disc, mm, > 0 (Default: required)
+   - |exposed|
+ * - focal_length
+   - |float|
+   - Focal length of the ideal lens, mm, > 0 (ideal mode only; Default: required there)
+   - |exposed|
+ * - distortion_g0, distortion_k1, distortion_k2, distortion_k3
+   - |float|
+   - Ideal mode only: the film point **p** is remapped to ``p·g0·(1 + k1 r² + k2 r⁴ + k3 r⁶)`` (r in
+     mm) before the ideal lens maps it (Default: 1, 0, 0, 0: the plain ideal lens)
+   - |exposed|
+ * - to_world
+   - |transform|
+   - Camera frame to world (Default: identity)
+
+Exposed parameters are one-element opaque arrays: changing them through ``mi.traverse`` does not
+recompile the kernel. In a scalar variant they are ``drjit.scalar.ArrayXf`` of length 1.
+
+Notes
+-----
+Works in the JIT variants (``llvm_ad_mono``, ``cuda_ad_mono``) and in the scalar fallback
+(``scalar_rgb``: the spectrum is RGB with equal channels). ``m_needs_sample_3`` is set: without it the
+aperture sample is silently constant and the camera degenerates into a pinhole.
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+__all__ = ["FilmPlaneSensor", "FilmPlaneError", "LENS_MODES", "PLUGIN_NAME", "register", "sensor_class"]
+
+PLUGIN_NAME = "filmplane"
+LENS_MODES = ("mesh", "ideal", "pinhole")
+
+# Exposed float parameters and their defaults (None: required).
+_FLOAT_PARAMS: dict[str, float | None] = {
+    "sensor_z": None,
+    "pixel_pitch_um": 5.97,
+    "aperture_z": 0.0,
+    "aperture_diameter": None,
+    "focal_length": None,
+    "distortion_g0": 1.0,
+    "distortion_k1": 0.0,
+    "distortion_k2": 0.0,
+    "distortion_k3": 0.0,
+}
+
+
+class FilmPlaneError(ValueError):
+    """An invalid film-plane sensor parameter (names the parameter, the value and what is allowed)."""
+
+
+def _is_jit() -> bool:
+    return dr.is_jit_v(mi.Float)
+
+
+def _to_param(value: float):
+    """A one-element array that Mitsuba's traversal can overwrite (opaque under JIT)."""
+    if _is_jit():
+        return dr.opaque(mi.Float, float(value), 1)
+    return dr.scalar.ArrayXf([float(value)])
+
+
+def _from_param(arr) -> float:
+    if isinstance(arr, (int, float)):
+        return float(arr)
+    return float(arr[0])
+
+
+def _make_class():
+  class FilmPlaneSensor(mi.Sensor):
+      """Film-plane camera behind a lens (see the module docstring for the parameter table)."""
+
+      def __init__(self, props: mi.Properties):
+          mi.Sensor.__init__(self, props)
+          # The aperture sample drives the lens integral: without this Mitsuba passes a constant.
+          self.m_needs_sample_3 = True
+
+          mode = props.get("lens_mode", "mesh")
+          self.lens_mode = str(mode)
+          values = {}
+          for name, default in _FLOAT_PARAMS.items():
+              if name in props:
+                  try:
+                      values[name] = float(props.get(name))
+                  except (TypeError, ValueError):
+                      raise FilmPlaneError(f"filmplane: parameter {name!r} = {props.get(name)!r} must be a number") from None
+              else:
+                  values[name] = default
+          self._values = values
+          self.to_world_scalar = props.get("to_world", mi.ScalarTransform4f())
+          self._validate(values)
+          self._params = {k: _to_param(v if v is not None else math.nan) for k, v in values.items()}
+          self._update_derived()
+
+      # -- validation and derived state (one helper each, as Mitsuba's thinlens) -----------------------
+      def _validate(self, v: dict) -> None:
+          if self.lens_mode not in LENS_MODES:
+              raise FilmPlaneError(f"filmplane: lens_mode = {self.lens_mode!r} is not one of {', '.join(LENS_MODES)}")
+          for name in ("sensor_z", "aperture_diameter"):
+              if v[name] is None:
+                  raise FilmPlaneError(f"filmplane: parameter {name!r} is required (mm)")
+          for name, val in v.items():
+              if val is not None and not math.isfinite(val):
+                  raise FilmPlaneError(f"filmplane: parameter {name!r} = {val} must be finite")
+          if v["sensor_z"] <= v["aperture_z"]:
+              raise FilmPlaneError(
+                  f"filmplane: sensor_z = {v['sensor_z']} mm must be greater than aperture_z = {v['aperture_z']} mm "
+                  "(the film lies behind the lens; light travels +z)")
+          if v["aperture_diameter"] <= 0:
+              raise FilmPlaneError(f"filmplane: aperture_diameter = {v['aperture_diameter']} mm must be > 0")
+          if v["pixel_pitch_um"] <= 0:
+              raise FilmPlaneError(f"filmplane: pixel_pitch_um = {v['pixel_pitch_um']} must be > 0")
+          if self.lens_mode == "ideal":
+              f = v["focal_length"]
+              if f is None or f <= 0:
+                  raise FilmPlaneError(f"filmplane: lens_mode='ideal' needs focal_length > 0 mm, got {f}")
+              if v["distortion_g0"] <= 0:
+                  raise FilmPlaneError(f"filmplane: distortion_g0 = {v['distortion_g0']} must be > 0")
+
+      def _update_derived(self) -> None:
+          v = self._values
+          size = self.film().size()
+          pitch_mm = v["pixel_pitch_um"] * 1e-3
+          self.film_size_mm = (float(size[0]) * pitch_mm, float(size[1]) * pitch_mm)
+          radius = 0.5 * v["aperture_diameter"]
+          self.aperture_area_mm2 = math.pi * radius * radius
+          self.film_distance_mm = v["sensor_z"] - v["aperture_z"]
+
+      # -- Mitsuba interface ---------------------------------------------------------------------------
+      def traverse(self, cb) -> None:
+          for name, arr in self._params.items():
+              if name == "focal_length" and self.lens_mode != "ideal":
+                  continue
+              if name.startswith("distortion_") and self.lens_mode != "ideal":
+                  continue
+              cb.put(name, arr, mi.ParamFlags.NonDifferentiable)
+
+      def parameters_changed(self, keys=None) -> None:
+          new = dict(self._values)
+          for name, arr in self._params.items():
+              val = _from_param(arr)
+              new[name] = None if math.isnan(val) else val
+          self._validate(new)
+          self._values = new
+          # Mitsuba's traversal assigned the new values into these same arrays: keep them (the
+          # SceneParameters hold references) and make them opaque, so a new value never recompiles
+          if _is_jit():
+              dr.make_opaque(*self._params.values())
+          self._update_derived()
+          mi.Sensor.parameters_changed(self, keys or [])
+
+      def value(self, name: str) -> float | None:
+          """Current value of an exposed float parameter (Python float)."""
+          return self._values[name]
+
+      def bbox(self):
+          w, h = self.film_size_mm
+          r = 0.5 * self._values["aperture_diameter"]
+          ext = max(w, h, 2 * r)
+          bb = mi.ScalarBoundingBox3f(mi.ScalarPoint3f(-ext, -ext, self._values["aperture_z"]),
+                                      mi.ScalarPoint3f(ext, ext, self._values["sensor_z"]))
+          return bb
+
+      def _p(self, name):
+          arr = self._params[name]
+          return arr if _is_jit() else arr[0]
+
+      def _film_point(self, sample2):
+          """Film sample (relative to the crop window) -> film point in the camera frame (mm)."""
+          film = self.film()
+          size = mi.ScalarVector2f(film.size())
+          rel_off = mi.ScalarVector2f(film.crop_offset()) / size
+          rel_size = mi.ScalarVector2f(film.crop_size()) / size
+          uv = rel_off + mi.Vector2f(sample2) * rel_size
+          pitch_mm = self._p("pixel_pitch_um") * 1e-3
+          w = float(size[0]) * pitch_mm
+          h = float(size[1]) * pitch_mm
+          # 180° readout: an upright image of a scene seen along -z with +y up and +x to the right
+          return mi.Point3f((0.5 - uv.x) * w, (uv.y - 0.5) * h, self._p("sensor_z"))
+
+      def sample_ray(self, time, sample1, sample2, sample3, active=True):
+          p_f = self._film_point(sample2)
+          radius = 0.5 * self._p("aperture_diameter")
+          z_a = self._p("aperture_z")
+          disk = mi.warp.square_to_uniform_disk_concentric(mi.Point2f(sample3))
+          a = mi.Point3f(disk.x * radius, disk.y * radius, z_a)
+
+          d = a - p_f
+          dist2 = dr.squared_norm(d)
+          inv_dist = dr.rsqrt(dist2)
+          cos_t = -d.z * inv_dist  # film and aperture are both perpendicular to z
+          area = dr.pi * radius * radius
+          weight = cos_t * cos_t / dist2 * area
+
+          if self.lens_mode == "ideal":
+              s = self._p("sensor_z") - z_a
+              r2 = p_f.x * p_f.x + p_f.y * p_f.y
+              g = self._p("distortion_g0") * (1.0 + r2 * (self._p("distortion_k1")
+                                                          + r2 * (self._p("distortion_k2") + r2 * self._p("distortion_k3"))))
+              # slopes per unit travel toward -z; film point remapped for another lens' chief-ray mapping
+              m_in = mi.Vector2f((a.x - g * p_f.x) / s, (a.y - g * p_f.y) / s)
+              inv_f = 1.0 / self._p("focal_length")
+              m_out = m_in - mi.Vector2f(a.x, a.y) * inv_f
+              direction = dr.normalize(mi.Vector3f(m_out.x, m_out.y, -1.0))
+              origin = a
+          elif self.lens_mode == "pinhole":
+              direction = d * inv_dist
+              origin = a
+          else:
+              direction = d * inv_dist
+              origin = p_f
+
+          to_world = mi.Transform4f(self.to_world_scalar)
+          ray = mi.Ray3f(to_world @ origin, dr.normalize(to_world @ direction), time)
+          wav_weight = mi.Spectrum(1.0)
+          if mi.is_spectral:
+              ray.wavelengths, wav_weight = self.sample_wavelengths(dr.zeros(mi.SurfaceInteraction3f), sample1, active)
+          return ray, mi.Spectrum(weight) * wav_weight
+
+      def sample_ray_differential(self, time, sample1, sample2, sample3, active=True):
+          ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
+          return mi.RayDifferential3f(ray), weight
+
+      def to_string(self) -> str:
+          v = self._values
+          lines = [f"FilmPlaneSensor[",
+                   f"  lens_mode = {self.lens_mode!r},",
+                   f"  sensor_z = {v['sensor_z']} mm,",
+                   f"  aperture_z = {v['aperture_z']} mm, aperture_diameter = {v['aperture_diameter']} mm,",
+                   f"  film = {self.film_size_mm[0]:.4f} x {self.film_size_mm[1]:.4f} mm "
+                   f"({v['pixel_pitch_um']} µm pitch),"]
+          if self.lens_mode == "ideal":
+              lines.append(f"  focal_length = {v['focal_length']} mm, distortion (g0, k1, k2, k3) = "
+                           f"({v['distortion_g0']}, {v['distortion_k1']}, {v['distortion_k2']}, {v['distortion_k3']}),")
+          lines.append("]")
+          return "\n".join(lines)
+
+  return FilmPlaneSensor
+
+
+_CLASSES: dict[str, type] = {}
+
+
+def sensor_class(variant: str | None = None) -> type:
+    """The ``mi.Sensor`` subclass for ``variant`` (default: the current one), built once per variant."""
+    variant = variant or mi.variant()
+    if variant is None:
+        raise RuntimeError("filmplane: no Mitsuba variant is set; call simcapture.variants.set_variant() first")
+    if variant != mi.variant():
+        mi.set_variant(variant)
+    if variant not in _CLASSES:
+        _CLASSES[variant] = _make_class()
+    return _CLASSES[variant]
+
+
+def register(variant: str | None = None) -> type:
+    """Register the ``filmplane`` sensor plugin for ``variant`` (default: the current one).
+
+    Importing this module registers it for the current variant, selecting the mono variant through
+    :func:`simcapture.variants.set_variant` when none is set yet. Call again after switching variants.
+    """
+    if variant is None and mi.variant() is None:
+        from simcapture.variants import set_variant
+
+        set_variant("mono")
+    cls = sensor_class(variant)
+    mi.register_sensor(PLUGIN_NAME, lambda props: cls(props))
+    return cls
+
+
+FilmPlaneSensor = register()
