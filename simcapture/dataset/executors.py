@@ -1,0 +1,125 @@
+"""Executors: run :func:`simcapture.dataset.worker.run_sample` over tasks and yield results as they finish.
+
+- ``serial``: in the driver process (``workers = 1``).
+- ``pool``: a local :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` start method, so no
+  worker inherits a half-initialised renderer). Each worker process keeps its renderer loaded.
+- ``ray``: one Ray actor (:class:`~simcapture.dataset.worker.SampleWorker`, 1 CPU each) per worker,
+  on the cluster at ``address`` (or a local Ray when ``address`` is ``None``/``"local"``). Results
+  carry the files' bytes, so the workers need no shared file system with the driver.
+
+All three keep a bounded number of tasks in flight (2 per worker), so stopping on a fatal error
+leaves little work to throw away. The results' order differs between executors; their content does not.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent import futures
+from typing import Iterable, Iterator
+
+from .worker import FatalOutputError, SampleWorker, init_worker, run_sample
+
+__all__ = ["EXECUTORS", "WorkerCrashed", "default_workers", "run_serial", "run_pool", "run_ray", "run_tasks"]
+
+EXECUTORS = ("pool", "ray")
+
+
+class WorkerCrashed(RuntimeError):
+    """A worker process died (e.g. killed or out of memory); the job stops and a rerun resumes."""
+
+
+def default_workers() -> int:
+    """Workers = usable CPU cores."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def run_serial(tasks: Iterable[dict]) -> Iterator[dict]:
+    init_worker(None)
+    for task in tasks:
+        yield run_sample(task)
+
+
+def run_pool(tasks: Iterable[dict], workers: int) -> Iterator[dict]:
+    threads = max(1, default_workers() // workers)
+    ctx = multiprocessing.get_context("spawn")
+    pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker, initargs=(threads,))
+    it = iter(tasks)
+    pending: set[futures.Future] = set()
+    try:
+        for task in it:
+            pending.add(pool.submit(run_sample, task))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            done, pending = futures.wait(pending, return_when=futures.FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    result = fut.result()
+                except futures.process.BrokenProcessPool as exc:
+                    raise WorkerCrashed(f"a worker process died ({exc}); rerun the job to resume") from None
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.add(pool.submit(run_sample, nxt))
+                yield result
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None) -> Iterator[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--executor ray needs the 'ray' package (pip install 'ray[default]')") from None
+    started = False
+    if not ray.is_initialized():
+        local = address in (None, "local")
+        kwargs = dict(include_dashboard=False, log_to_driver=False)
+        if local:
+            kwargs["num_cpus"] = workers or default_workers()
+        ray.init(address=address, **kwargs)
+        started = True
+    try:
+        n = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        actor_cls = ray.remote(num_cpus=1)(SampleWorker)
+        actors = [actor_cls.remote(1) for _ in range(n)]
+        it = iter(tasks)
+        inflight: dict = {}
+        for actor in actors:
+            for _ in range(2):
+                task = next(it, None)
+                if task is not None:
+                    inflight[actor.run.remote(dict(task, ship=True))] = actor
+        while inflight:
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            ref = ready[0]
+            actor = inflight.pop(ref)
+            try:
+                result = ray.get(ref)
+            except ray.exceptions.RayActorError as exc:
+                raise WorkerCrashed(f"a Ray worker died ({exc}); rerun the job to resume") from None
+            if result.get("status") == "fatal":
+                raise FatalOutputError(result.get("errno"), result["error"])
+            task = next(it, None)
+            if task is not None:
+                inflight[actor.run.remote(dict(task, ship=True))] = actor
+            yield result
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_tasks(tasks: list[dict], *, executor: str = "pool", workers: int | None = None,
+              address: str | None = None) -> Iterator[dict]:
+    """Dispatch to an executor. ``workers=None``: one per core; ``pool`` with 1 worker runs serially."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"--executor: got {executor!r}, expected one of {list(EXECUTORS)}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers: got {workers}, expected >= 1")
+    if executor == "ray":
+        return run_ray(tasks, workers, address)
+    n = workers or default_workers()
+    return run_serial(tasks) if n == 1 else run_pool(tasks, n)

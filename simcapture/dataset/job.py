@@ -1,0 +1,391 @@
+"""The dataset job's driver: plan, resume, dispatch, commit, report.
+
+Safety rules (what makes ``kill -9`` at any moment harmless):
+
+1. A sample is rendered into ``OUT/samples/.tmp-<id>-<random>/``; nothing under that name ever counts.
+2. The driver fsyncs the files, renames the folder to ``OUT/samples/<id>`` (atomic), fsyncs the
+   parent folder, and only then appends the sample's manifest record (fsynced).
+3. On (re)start, leftover ``.tmp-*`` folders are deleted; a sample counts as finished only when its
+   last record says ``done`` and its files exist with the recorded sizes (or says ``failed``; those
+   are redone with ``--retry-failed``). A folder without a ``done`` record is rendered again.
+4. The job is tied to its content: ``OUT/job.json`` stores the config's content hash and the plan's
+   hash; a rerun with another config or a changed source set is refused (new samples go to a new OUT).
+
+Output errors (disk full, permission denied, read-only) stop the job with a clear message (exit 3)
+and leave the manifest consistent; a bad source or a failing render records a failed sample and
+the job goes on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+from contextlib import closing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from simcapture import io
+
+from .config import ConfigError, DatasetConfig, content_dict, content_sha256, load_config
+from .executors import WorkerCrashed, run_tasks
+from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, latest_records, read_manifest
+from .plan import SampleSpec, plan_samples
+from .sources import discover_sources
+from .worker import TMP_PREFIX, FatalOutputError, _fatal, data_digest, is_fatal_output_error
+
+__all__ = ["JobError", "JobSummary", "resolve_config", "prepare_output", "generate", "sample_finished",
+           "disk_usage_bytes", "spec_task"]
+
+
+class JobError(RuntimeError):
+    """The job cannot start or continue (config mismatch with OUT, changed sources, output errors)."""
+
+
+@dataclass
+class JobSummary:
+    """What a :func:`generate` run did, and the dataset's state after it."""
+
+    out: str
+    planned: int = 0
+    done: int = 0                 # dataset totals after the run
+    failed: int = 0
+    pending: int = 0
+    run_done: int = 0             # this run
+    run_failed: int = 0
+    skipped: int = 0              # already finished before this run
+    wall_s: float = 0.0
+    sample_s: float = 0.0         # sum of per-sample worker times (this run)
+    render_s: float = 0.0         # sum of time inside renderer.capture (this run)
+    load_s: float = 0.0           # sum of renderer creation (scene load) times (this run)
+    commit_s: float = 0.0         # driver: fsync, rename, manifest append (this run)
+    mean_mc_rel_error: float | None = None
+    disk_bytes: int = 0
+    workers: int = 0
+    executor: str = ""
+    fatal: str | None = None
+    failures: list = field(default_factory=list)   # (sample_id, reason) of this run
+
+    @property
+    def samples_per_hour(self) -> float:
+        n = self.run_done + self.run_failed
+        return 3600.0 * n / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["samples_per_hour"] = self.samples_per_hour
+        return d
+
+    def format(self) -> str:
+        err = "n/a" if self.mean_mc_rel_error is None else f"{100 * self.mean_mc_rel_error:.2f} %"
+        lines = [
+            f"dataset {self.out}: {self.done} done, {self.failed} failed, {self.pending} pending of {self.planned} planned",
+            f"this run: {self.run_done} done, {self.run_failed} failed, {self.skipped} already finished; "
+            f"{self.wall_s:.1f} s wall ({self.samples_per_hour:.0f} samples/h, {self.workers} {self.executor} worker(s))",
+            f"mean MC relative error (done samples): {err}; disk used by samples: {self.disk_bytes / 2**20:.1f} MiB",
+        ]
+        for sid, reason in self.failures[:10]:
+            lines.append(f"  failed {sid}: {reason}")
+        if len(self.failures) > 10:
+            lines.append(f"  ... and {len(self.failures) - 10} more failures (see the manifest)")
+        if self.fatal:
+            lines.append(f"STOPPED: {self.fatal}")
+        return "\n".join(lines)
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _sha256_file(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def resolve_config(cfg: DatasetConfig, base: str | Path = ".") -> DatasetConfig:
+    """Make the config's relative paths (scenes, source entries) absolute against ``base``."""
+    base = Path(base).resolve()
+
+    def absolute(p: str) -> str:
+        q = Path(p).expanduser()
+        return str(q if q.is_absolute() else base / q)
+
+    images = tuple(e if e == "skimage" else absolute(e) for e in cfg.sources.images)
+    scenes = tuple(absolute(s) for s in cfg.render.scenes)
+    return dataclasses.replace(cfg, sources=dataclasses.replace(cfg.sources, images=images),
+                               render=dataclasses.replace(cfg.render, scenes=scenes))
+
+
+def spec_task(spec: SampleSpec, staging: Path) -> dict:
+    return {"sample_id": spec.sample_id, "index": spec.index, "split": spec.split, "source": spec.source,
+            "params": spec.params, "seed": spec.seed, "staging": str(staging), "ship": False}
+
+
+def _plan_digest(specs: list[SampleSpec]) -> str:
+    h = hashlib.sha256()
+    for s in specs:
+        h.update(json.dumps([s.sample_id, s.split, s.source, s.params, s.seed], sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def _plan(cfg: DatasetConfig) -> list[SampleSpec]:
+    if cfg.render.method in ("trace", "fast"):
+        for scene in cfg.render.scenes:
+            if not Path(scene).is_file():
+                raise ConfigError(f"render.scenes: scene file {scene!r} does not exist")
+    sources = discover_sources(cfg.sources.images)
+    scene_hashes = {s: _sha256_file(Path(s)) for s in cfg.render.scenes}
+    return plan_samples(cfg, sources, scene_hashes)
+
+
+def prepare_output(cfg: DatasetConfig, out: Path, config_text: str | None, specs: list[SampleSpec]) -> dict:
+    """Create or re-open OUT; refuse a different config or plan. Returns the ``job.json`` content."""
+    try:
+        io.ensure_writable_dir(out / "samples")
+    except OSError as exc:
+        raise FatalOutputError(getattr(exc, "errno", None), str(exc)) from None
+    job_file = out / "job.json"
+    info = {"config_sha256": content_sha256(cfg), "plan_sha256": _plan_digest(specs), "samples": len(specs),
+            "content": content_dict(cfg), "schema": SCHEMA_VERSION}
+    if job_file.exists():
+        old = io.read_json(job_file)
+        if old.get("config_sha256") != info["config_sha256"]:
+            diff = sorted(f"{t}.{k}" for t in info["content"] for k in info["content"][t]
+                          if old.get("content", {}).get(t, {}).get(k) != info["content"][t][k])
+            raise JobError(f"{out} was generated with a different configuration (differs in: {', '.join(diff) or '?'}); "
+                           "use a new output folder, or rerun with the original config (a copy is OUT/config.toml)")
+        if old.get("plan_sha256") != info["plan_sha256"]:
+            raise JobError(f"{out}: the source images changed since the dataset was started ({old.get('samples')} "
+                           f"samples planned then, {len(specs)} now, or changed files); use a new output folder")
+        return old
+    try:
+        if config_text is not None:
+            with io.atomic_path(out / "config.toml") as tmp:
+                tmp.write_text(config_text)
+        io.write_json(job_file, dict(info, created_utc=_utc_now()))
+    except OSError as exc:
+        raise _fatal(exc, f"cannot write into {out}") from None
+    return info
+
+
+def sample_finished(rec: dict | None, samples_dir: Path, retry_failed: bool = False) -> bool:
+    """Whether a sample's last record makes it finished (see the module docstring, rule 3)."""
+    if rec is None:
+        return False
+    if rec.get("status") == "failed":
+        return not retry_failed
+    if rec.get("status") != "done":
+        return False
+    folder = samples_dir / rec["sample_id"]
+    for name, f in rec.get("files", {}).items():
+        try:
+            if (folder / name).stat().st_size != f["bytes"]:
+                return False
+        except OSError:
+            return False
+    return bool(rec.get("files"))
+
+
+def disk_usage_bytes(folder: Path) -> int:
+    total = 0
+    for root, _, files in os.walk(folder):
+        for name in files:
+            with contextlib.suppress(OSError):
+                total += os.lstat(os.path.join(root, name)).st_size
+    return total
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _clean_tmp(samples_dir: Path) -> int:
+    n = 0
+    for p in samples_dir.glob(f"{TMP_PREFIX}*"):
+        shutil.rmtree(p, ignore_errors=True)
+        n += 1
+    return n
+
+
+def _commit_files(result: dict, samples_dir: Path) -> None:
+    """Put a done sample's files under ``samples/<id>`` atomically (rule 2)."""
+    sid = result["sample_id"]
+    if result.get("payload") is not None:
+        tmp = samples_dir / f"{TMP_PREFIX}{sid}-driver"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        for name, data in result["payload"].items():
+            if hashlib.sha256(data).hexdigest() != result["files"][name]["sha256"]:
+                raise WorkerCrashed(f"sample {sid}: file {name} arrived with a wrong checksum")
+            with io.atomic_path(tmp / name) as t:
+                t.write_bytes(data)
+    else:
+        tmp = Path(result["tmp_dir"])
+        for name in result["files"]:
+            with open(tmp / name, "rb") as fh:
+                os.fsync(fh.fileno())
+    _fsync_dir(tmp)
+    final = samples_dir / sid
+    if final.exists():
+        shutil.rmtree(final)   # a folder without a done record: a previous, unrecorded attempt
+    os.rename(tmp, final)
+    _fsync_dir(samples_dir)
+
+
+def _record(spec: SampleSpec, result: dict, config_sha: str) -> dict:
+    params = dict(spec.params, crop=dict(spec.params["crop"], px=result.get("crop_px")))
+    files = result.get("files") or {}
+    done = result["status"] == "done"
+    return {
+        "schema": SCHEMA_VERSION, "sample_id": spec.sample_id, "index": spec.index, "split": spec.split,
+        "status": result["status"], "error": result.get("error"), "source": spec.source, "params": params,
+        "seed": spec.seed, "files": files if done else {}, "data_sha256": data_digest(files) if done else None,
+        "mc_rel_error": result.get("mc_rel_error"), "time_s": result.get("time_s"),
+        "render_time_s": result.get("render_time_s"), "load_time_s": result.get("load_time_s"),
+        "worker": result.get("worker"), "finished_utc": _utc_now(), "config_sha256": config_sha,
+    }
+
+
+def _dataset_state(specs: list[SampleSpec], latest: dict, samples_dir: Path, summary: JobSummary) -> None:
+    ids = {s.sample_id for s in specs}
+    recs = [latest[i] for i in ids if i in latest]
+    done = [r for r in recs if r.get("status") == "done" and sample_finished(r, samples_dir)]
+    summary.planned = len(specs)
+    summary.done = len(done)
+    summary.failed = sum(r.get("status") == "failed" for r in recs)
+    summary.pending = summary.planned - summary.done - summary.failed
+    errs = [r["mc_rel_error"] for r in done if isinstance(r.get("mc_rel_error"), (int, float))]
+    summary.mean_mc_rel_error = sum(errs) / len(errs) if errs else None
+    summary.disk_bytes = disk_usage_bytes(samples_dir)
+
+
+def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = None, workers: int | None = None,
+             executor: str = "pool", address: str | None = None, retry_failed: bool = False,
+             limit: int | None = None, progress: bool = True, base: str | Path = ".") -> JobSummary:
+    """Run (or resume) a dataset job. Returns the :class:`JobSummary`; ``summary.fatal`` is set when an
+    output error stopped it (the manifest is consistent and a rerun resumes).
+
+    Parameters
+    ----------
+    config
+        A TOML config path or a :class:`DatasetConfig`.
+    out
+        Output folder (default: the config's ``job.output``).
+    workers, executor, address
+        How to run: ``executor="pool"`` (local processes; ``workers=1`` runs in this process) or
+        ``"ray"`` (``address`` of the cluster; ``None``/``"local"`` starts a local Ray).
+    retry_failed
+        Render samples whose last record is ``failed`` again.
+    limit
+        Render at most this many of the unfinished samples (in plan order).
+    """
+    t0 = time.perf_counter()
+    config_text = None
+    if isinstance(config, DatasetConfig):
+        cfg = config.validate()
+    else:
+        config_text = Path(config).read_text() if Path(config).is_file() else None
+        cfg = load_config(config)
+    cfg = resolve_config(cfg, base)
+    out = Path(out if out is not None else cfg.job.output)
+    out = (out if out.is_absolute() else Path(base) / out).resolve()
+    specs = _plan(cfg)
+    info = prepare_output(cfg, out, config_text, specs)
+    with _exclusive(out):
+        return _run(cfg, out, info, specs, workers=workers, executor=executor, address=address,
+                    retry_failed=retry_failed, limit=limit, progress=progress, t0=t0)
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path):
+    """One job per OUT at a time (an advisory ``flock`` on ``OUT/.lock``, released if the job dies)."""
+    import fcntl
+
+    fh = open(out / ".lock", "a")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise JobError(f"another dataset job is running on {out}") from None
+    try:
+        yield
+    finally:
+        fh.close()
+
+
+def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, limit, progress, t0) -> JobSummary:
+    samples_dir = out / "samples"
+    _clean_tmp(samples_dir)
+    records, _ = read_manifest(out / MANIFEST_NAME)
+    latest = latest_records(records)
+    todo = [s for s in specs if not sample_finished(latest.get(s.sample_id), samples_dir, retry_failed)]
+    summary = JobSummary(out=str(out), skipped=len(specs) - len(todo), executor=executor if (workers or 0) != 1 else "serial")
+    if limit is not None:
+        todo = todo[:max(0, limit)]
+    by_id = {s.sample_id: s for s in todo}
+    from .executors import default_workers
+    summary.workers = workers or (default_workers() if executor == "pool" else 0)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), unit="sample", desc="dataset", disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    try:
+        manifest = Manifest(out / MANIFEST_NAME)
+    except OSError as exc:
+        raise _fatal(exc, f"cannot open {out / MANIFEST_NAME}") from None
+    results = run_tasks([spec_task(s, samples_dir) for s in todo], executor=executor, workers=workers, address=address)
+    try:
+        with manifest, closing(results):
+            for result in results:
+                spec = by_id[result["sample_id"]]
+                tc = time.perf_counter()
+                if result["status"] == "done":
+                    try:
+                        _commit_files(result, samples_dir)
+                    except OSError as exc:
+                        if is_fatal_output_error(exc):
+                            raise _fatal(exc, f"storing sample {spec.sample_id} failed") from None
+                        raise
+                elif result.get("tmp_dir"):
+                    shutil.rmtree(result["tmp_dir"], ignore_errors=True)
+                rec = _record(spec, result, info["config_sha256"])
+                try:
+                    manifest.append(rec)
+                except OSError as exc:
+                    raise _fatal(exc, f"appending to {out / MANIFEST_NAME} failed") from None
+                latest[spec.sample_id] = rec
+                summary.commit_s += time.perf_counter() - tc
+                summary.sample_s += result.get("time_s") or 0.0
+                summary.render_s += result.get("render_time_s") or 0.0
+                summary.load_s += result.get("load_time_s") or 0.0
+                if result["status"] == "done":
+                    summary.run_done += 1
+                else:
+                    summary.run_failed += 1
+                    summary.failures.append((spec.sample_id, result.get("error")))
+                bar.set_postfix(done=summary.run_done, failed=summary.run_failed, refresh=False)
+                bar.update(1)
+    except (FatalOutputError, WorkerCrashed) as exc:
+        summary.fatal = str(exc)
+    finally:
+        bar.close()
+        with contextlib.suppress(OSError):
+            _clean_tmp(samples_dir)
+    summary.wall_s = time.perf_counter() - t0
+    _dataset_state(specs, latest, samples_dir, summary)
+    if summary.fatal is None:
+        with contextlib.suppress(OSError):
+            io.write_json(out / "summary.json", summary.to_dict())
+    return summary

@@ -1,0 +1,189 @@
+"""What a worker does for one sample (the same code for the serial, process-pool and Ray executors).
+
+A worker process keeps its renderers loaded between samples (:func:`get_renderer`, keyed by
+``(method, scene, defines)``; the plan orders samples by that key). One sample:
+
+1. read, hash (against the plan's sha256) and decode the source; crop it (:func:`crop_box`);
+2. render into a fresh temporary sample folder ``<staging>/.tmp-<sample_id>-<random>``;
+3. list the files written, with sizes and sha256.
+
+The result goes back to the driver, which alone moves the folder into place and appends the
+manifest record (:mod:`simcapture.dataset.job`). With ``ship=True`` (Ray) the folder is rendered in
+the worker's local temp space and its bytes are returned, so a cluster needs no shared file system.
+
+Failures: a bad source or a renderer exception makes a ``failed`` result with the reason; an
+output error (disk full, permission, read-only file system) raises :class:`FatalOutputError`,
+which stops the job.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import os
+import shutil
+import tempfile
+import time
+import traceback
+import uuid
+from collections import OrderedDict
+from pathlib import Path
+
+from simcapture import io
+
+from .renderers import make_renderer
+from .sources import SourceError, crop_box, load_source
+
+__all__ = ["FATAL_ERRNOS", "FatalOutputError", "is_fatal_output_error", "init_worker", "get_renderer", "run_sample",
+           "file_digests", "data_digest", "TMP_PREFIX", "SampleWorker"]
+
+TMP_PREFIX = ".tmp-"
+#: errno values that mean "the output cannot be written": the job stops instead of failing samples.
+FATAL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS})
+_MAX_SESSIONS = 2
+_SESSIONS: "OrderedDict[tuple, object]" = OrderedDict()
+_THREADS: int | None = None
+
+
+class FatalOutputError(io.OutputError):
+    """Writing the dataset's output failed in a way that retrying other samples cannot fix."""
+
+
+def is_fatal_output_error(exc: BaseException) -> bool:
+    return isinstance(exc, io.OutputError) or (isinstance(exc, OSError) and exc.errno in FATAL_ERRNOS)
+
+
+def _fatal(exc: OSError, what: str) -> FatalOutputError:
+    reason = {errno.ENOSPC: "no space left on device (disk full)", errno.EDQUOT: "disk quota exceeded",
+              errno.EROFS: "read-only file system"}.get(exc.errno)
+    if reason is None and exc.errno in (errno.EACCES, errno.EPERM):
+        reason = "permission denied"
+    reason = reason or str(exc)
+    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+    err = FatalOutputError(exc.errno, f"{what}: {reason}{where}")
+    return err
+
+
+def init_worker(threads: int | None = None) -> None:
+    """Per-process set-up: the render thread count for this worker (``None``: the library default)."""
+    global _THREADS
+    _THREADS = threads
+
+
+def get_renderer(method: str, scene: str, defines: dict) -> tuple[object, float]:
+    """This process' renderer for the session key, created on first use; returns ``(renderer, load_time_s)``."""
+    key = (method, scene, tuple(sorted(defines.items())))
+    if key in _SESSIONS:
+        _SESSIONS.move_to_end(key)
+        return _SESSIONS[key], 0.0
+    t0 = time.perf_counter()
+    if _THREADS and method in ("trace", "fast"):
+        import drjit as dr
+        dr.set_thread_count(_THREADS)
+    renderer = make_renderer(method, scene, defines)
+    _SESSIONS[key] = renderer
+    while len(_SESSIONS) > _MAX_SESSIONS:
+        _SESSIONS.popitem(last=False)
+    return renderer, time.perf_counter() - t0
+
+
+def file_digests(folder: Path) -> dict[str, dict]:
+    """``{name: {"bytes", "sha256"}}`` of the plain files in ``folder`` (sorted by name)."""
+    out = {}
+    for p in sorted(folder.iterdir()):
+        if p.is_file():
+            h = hashlib.sha256()
+            with open(p, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+            out[p.name] = {"bytes": p.stat().st_size, "sha256": h.hexdigest()}
+    return out
+
+
+def data_digest(files: dict[str, dict]) -> str:
+    """One sha256 over the image files' checksums (``.json`` metadata, which holds timings, left out)."""
+    h = hashlib.sha256()
+    for name in sorted(files):
+        if not name.endswith(".json"):
+            h.update(f"{name}:{files[name]['sha256']}\n".encode())
+    return h.hexdigest()
+
+
+def run_sample(task: dict) -> dict:
+    """Render one planned sample. ``task``: a :class:`~simcapture.dataset.plan.SampleSpec` as a dict plus
+    ``staging`` (folder for the temporary sample folder; ignored when ``ship``) and ``ship``.
+    """
+    t_start = time.perf_counter()
+    p = task["params"]
+    res = {"sample_id": task["sample_id"], "status": "failed", "error": None, "files": {}, "tmp_dir": None,
+           "payload": None, "crop_px": None, "mc_rel_error": None, "render_time_s": 0.0, "load_time_s": 0.0,
+           "worker": f"{os.uname().nodename}:{os.getpid()}"}
+
+    def finish(**kw):
+        res.update(kw)
+        res["time_s"] = time.perf_counter() - t_start
+        return res
+
+    # 1. source
+    try:
+        img, _ = load_source(task["source"]["path"], min_size_px=p["min_size_px"], expect_sha256=task["source"]["sha256"])
+        c = p["crop"]
+        x0, y0, w, h = crop_box(img.shape[:2], p["film_aspect"], c["scale"], c["u"], c["v"])
+        if min(w, h) < p["min_size_px"]:
+            raise SourceError(f"too small: the crop of {task['source']['path']!r} is {w}x{h} px; need at least "
+                              f"{p['min_size_px']} px on each side (sources.min_size_px, variations.crop_scale)")
+        img = img[y0:y0 + h, x0:x0 + w]
+        res["crop_px"] = [x0, y0, w, h]
+    except SourceError as exc:
+        return finish(error=str(exc))
+
+    # 2. renderer (kept loaded by this process)
+    try:
+        renderer, res["load_time_s"] = get_renderer(p["method"], p["scene"], p["defines"])
+    except Exception as exc:
+        if is_fatal_output_error(exc):
+            raise _fatal(exc, "cannot create the renderer's output") from None
+        return finish(error=f"renderer could not be created: {type(exc).__name__}: {exc}")
+
+    # 3. render into a temporary sample folder
+    staging = Path(tempfile.gettempdir()) if task.get("ship") else Path(task["staging"])
+    tmp = staging / f"{TMP_PREFIX}{task['sample_id']}-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.mkdir(parents=True)
+    except OSError as exc:
+        raise _fatal(exc, f"cannot create the sample folder {str(tmp)!r}") from None
+    t_render = time.perf_counter()
+    try:
+        record = renderer.capture(img, tmp, task["seed"], dict(p["overrides"]))
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if is_fatal_output_error(exc):
+            raise _fatal(exc, f"writing sample {task['sample_id']} failed") from None
+        if not isinstance(exc, Exception):
+            raise
+        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return finish(error=f"render error: {tb}", render_time_s=time.perf_counter() - t_render)
+    render_time = time.perf_counter() - t_render
+    files = file_digests(tmp)
+    mc = record.get("mc_rel_error") if isinstance(record, dict) else None
+    out = dict(status="done", files=files, mc_rel_error=mc, render_time_s=render_time)
+    if task.get("ship"):
+        out["payload"] = {name: (tmp / name).read_bytes() for name in files}
+        shutil.rmtree(tmp, ignore_errors=True)
+    else:
+        out["tmp_dir"] = str(tmp)
+    return finish(**out)
+
+
+class SampleWorker:
+    """A long-lived worker (a Ray actor): keeps its renderers loaded and runs samples."""
+
+    def __init__(self, threads: int | None = None):
+        init_worker(threads)
+
+    def run(self, task: dict) -> dict:
+        try:
+            return run_sample(task)
+        except FatalOutputError as exc:
+            # Exceptions cross Ray as RayTaskError wrappers: return the fatal error as data.
+            return {"sample_id": task["sample_id"], "status": "fatal", "error": str(exc), "errno": exc.errno}
