@@ -1,0 +1,447 @@
+r"""PSF maps by forward ray tracing: one radial line of geometric PSFs per wavelength band.
+
+Physics
+-------
+A display point at height ``h`` (mm, lens frame ``(h, 0, -d)``) emits as a Lambertian source of
+radiance ``L`` (W·sr⁻¹·m⁻²·nm⁻¹). The power per unit display area that the lens passes to the film is
+``L · P(h)`` with the **transmitted projected solid angle**
+
+.. math::
+
+    P(h) = \int_{\text{entrance disc}} T(\mathbf a)\, \frac{\cos^2\theta}{\lVert\mathbf a-\mathbf o\rVert^2}\,
+           dA \quad [\text{sr}]
+
+(``T``: product of the unpolarised Fresnel transmittances, 0 for clipped / TIR rays; both the display
+and the sampling disc are perpendicular to the axis, so ``cos θ_display = cos θ_disc``). The disc is
+sampled uniformly and stratified (jittered ``n x n`` strata, Shirley-Chiu concentric map), so
+``P ~ (A/N) Σ T cos²θ/ρ²`` and each ray's share of it is its PSF weight. The **PSF** is the
+distribution of the rays' hits on the film plane, normalised to unit total weight; it is stored as
+ray offsets from its energy centroid, in the radial (outward) and tangential directions, so the map
+is independent of the pixel grid and a PSF at any azimuth is an exact rotation of its hits (no
+resampling blur). ``P`` (and hence the relative illumination) is kept separately, as is the
+**distortion** ``g(h)``: the film radius of the centroid.
+
+The film irradiance of an extended display then is (see :mod:`simcapture.psf.fast`)
+
+.. math::
+
+    E(\mathbf x_f) = \int L(\mathbf x_d)\, \frac{P(h)}{J(h)}\, \mathrm{psf}(\mathbf x_f - g(\mathbf x_d); h)\, dA_f,
+    \qquad J(h) = g'(h)\, g(h)/h
+
+where ``J = dA_film/dA_display`` (radial x tangential magnification). On axis ``P/J ≈ π/(4N²)``
+(``N`` the working f-number): the classic image irradiance ``E = L π / (4 N²)``.
+
+Rotational symmetry is used: the lens presets are rotationally symmetric (surfaces of revolution, a
+centred circular stop), so one radial line of PSFs is traced and every PSF is mirror-symmetric about
+its meridional plane; the kernels are built with the tangential offsets mirrored (``τ → -τ``, half
+weight each), which halves their Monte Carlo noise and makes the symmetry exact.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+__all__ = [
+    "PSFMap",
+    "compute_psf_map",
+    "stratified_disc",
+    "splat_bilinear",
+    "PSFMapError",
+]
+
+
+class PSFMapError(ValueError):
+    """A PSF map that cannot be computed or used (no light reaches the film, bad grid, ...)."""
+
+
+def stratified_disc(n_rays: int, radius_mm: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Jittered-stratified uniform samples on a disc (Shirley & Chiu 1997 concentric map).
+
+    ``n_rays`` is rounded up to a square ``n x n``; returns ``x, y`` (mm), each ``(n*n,)``.
+    """
+    if not (isinstance(n_rays, (int, np.integer)) and n_rays >= 1):
+        raise ValueError(f"n_rays must be a positive integer, got {n_rays!r}")
+    if not (np.isfinite(radius_mm) and radius_mm > 0):
+        raise ValueError(f"radius_mm must be positive, got {radius_mm!r}")
+    n = int(math.ceil(math.sqrt(n_rays)))
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = 2.0 * (i.ravel() + rng.random(n * n)) / n - 1.0
+    b = 2.0 * (j.ravel() + rng.random(n * n)) / n - 1.0
+    r = np.where(np.abs(a) > np.abs(b), a, b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.where(np.abs(a) > np.abs(b), (np.pi / 4) * (b / a), (np.pi / 2) - (np.pi / 4) * (a / b))
+    theta = np.where((a == 0) & (b == 0), 0.0, theta)
+    return radius_mm * r * np.cos(theta), radius_mm * r * np.sin(theta)
+
+
+def splat_bilinear(dx_px: np.ndarray, dy_px: np.ndarray, weight: np.ndarray, half_px: int) -> np.ndarray:
+    """Bilinear (tent) splat of point hits onto a ``(2R+1, 2R+1)`` kernel, scatter convention.
+
+    ``dx_px`` to the right, ``dy_px`` up (pixels from the kernel centre). The tent is the
+    convolution of the source pixel's box with the target pixel's box: a point-sampled source
+    convolved with this kernel equals the linearly interpolated source imaged and integrated over
+    each film pixel. Hits beyond the kernel lose their energy (the kernel's sum is the captured
+    energy).
+    """
+    size = 2 * half_px + 1
+    col = half_px + np.asarray(dx_px, dtype=np.float64)
+    row = half_px - np.asarray(dy_px, dtype=np.float64)
+    c0 = np.floor(col)
+    r0 = np.floor(row)
+    fc = col - c0
+    fr = row - r0
+    c0 = c0.astype(np.int64)
+    r0 = r0.astype(np.int64)
+    w = np.asarray(weight, dtype=np.float64)
+    out = np.zeros(size * size)
+    for dr, dc, ww in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
+        rr = r0 + dr
+        cc = c0 + dc
+        ok = (rr >= 0) & (rr < size) & (cc >= 0) & (cc < size)
+        out += np.bincount(rr[ok] * size + cc[ok], weights=(w * ww)[ok], minlength=size * size)
+    return out.reshape(size, size)
+
+
+@dataclass(frozen=True)
+class PSFMap:
+    """One radial line of geometric PSFs per band, with distortion and throughput kept apart.
+
+    Attributes
+    ----------
+    lens_name : preset name of the lens.
+    sensor_z_mm, object_distance_mm : film plane z and display distance (display at z = -d).
+    wavelengths_nm : (B,) the band wavelengths the PSFs were traced at.
+    field_heights_mm : (F,) display heights of the traced fields (first is 0, the axis).
+    image_heights_mm : (B, F) film radius of each PSF's energy centroid (distortion ``g(h)``).
+    axial_magnification : (B,) ``g'(0)`` (film mm per display mm), from a near-axis field.
+    throughput_sr : (B, F) transmitted projected solid angle ``P(h)`` [sr].
+    radial_mm, tangential_mm : (B, F, N) float32 ray offsets from the centroid on the film.
+    weight : (B, F, N) float32 ray weights, each (b, f) summing to 1 (rays that reach the film).
+    n_traced, n_alive, n_tir, n_clipped : (B, F) ray counts.
+    info : timings and settings.
+    """
+
+    lens_name: str
+    sensor_z_mm: float
+    object_distance_mm: float
+    wavelengths_nm: np.ndarray
+    field_heights_mm: np.ndarray
+    image_heights_mm: np.ndarray
+    axial_magnification: np.ndarray
+    throughput_sr: np.ndarray
+    radial_mm: np.ndarray
+    tangential_mm: np.ndarray
+    weight: np.ndarray
+    n_traced: np.ndarray
+    n_alive: np.ndarray
+    n_tir: np.ndarray
+    n_clipped: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_bands(self) -> int:
+        return int(self.wavelengths_nm.size)
+
+    @property
+    def n_fields(self) -> int:
+        return int(self.field_heights_mm.size)
+
+    def _check(self, band: int, fld: int | None = None) -> None:
+        if not 0 <= band < self.n_bands:
+            raise IndexError(f"band {band} out of range 0..{self.n_bands - 1}")
+        if fld is not None and not 0 <= fld < self.n_fields:
+            raise IndexError(f"field {fld} out of range 0..{self.n_fields - 1}")
+
+    # ---- distortion and radiometry -------------------------------------------------------------
+    def _q_spline(self, band: int) -> CubicSpline:
+        """Spline of ``q = g(h)/h`` in ``u = h²`` (``g`` odd, so ``q`` is smooth and even)."""
+        h = self.field_heights_mm
+        u = np.concatenate([[0.0], h[1:] ** 2])
+        q = np.concatenate([[self.axial_magnification[band]], self.image_heights_mm[band, 1:] / h[1:]])
+        if u.size == 1:
+            u = np.array([0.0, 1.0])
+            q = np.array([q[0], q[0]])
+        return CubicSpline(u, q, bc_type="natural", extrapolate=True)
+
+    def film_radius_mm(self, band: int, height_mm) -> np.ndarray:
+        """Distortion ``g(h)``: film radius (mm) of the PSF centroid of a display point at ``h``."""
+        self._check(band)
+        h = np.asarray(height_mm, dtype=np.float64)
+        return self._q_spline(band)(h * h) * h
+
+    def jacobian(self, band: int, height_mm) -> np.ndarray:
+        """``J(h) = dA_film / dA_display = g'(h) g(h) / h`` (dimensionless)."""
+        self._check(band)
+        s = self._q_spline(band)
+        h = np.asarray(height_mm, dtype=np.float64)
+        u = h * h
+        q = s(u)
+        dq = s(u, 1)
+        g_prime = q + 2.0 * u * dq        # d(h q(h²))/dh
+        return g_prime * q
+
+    def display_height_mm(self, band: int, film_radius_mm) -> np.ndarray:
+        """Inverse distortion: display height (mm) whose centroid lands at ``film_radius_mm``."""
+        self._check(band)
+        hmax = float(self.field_heights_mm[-1])
+        hh = np.linspace(0.0, hmax * 1.5 if hmax > 0 else 1.0, 4097)
+        gg = self.film_radius_mm(band, hh)
+        if np.any(np.diff(gg) <= 0):
+            raise PSFMapError(f"distortion g(h) of band {band} is not monotonic up to h = {hh[-1]:.3g} mm: "
+                              "the map cannot be inverted (trace more fields or reduce the field)")
+        r = np.asarray(film_radius_mm, dtype=np.float64)
+        if np.any(r > gg[-1]):
+            raise PSFMapError(f"film radius {float(r.max()):.4g} mm lies beyond the PSF map's field "
+                              f"(g({hh[-1]:.4g} mm) = {gg[-1]:.4g} mm): trace fields up to a larger height")
+        return np.interp(r, gg, hh)
+
+    def throughput(self, band: int, height_mm) -> np.ndarray:
+        """``P(h)`` [sr] interpolated (cubic spline in ``h²``)."""
+        self._check(band)
+        h = np.asarray(height_mm, dtype=np.float64)
+        hf = self.field_heights_mm
+        if hf.size == 1:
+            return np.full_like(h, self.throughput_sr[band, 0])
+        return CubicSpline(hf**2, self.throughput_sr[band], bc_type="natural")(h * h)
+
+    def irradiance_per_radiance_sr(self, band: int, height_mm) -> np.ndarray:
+        """``E / L = P(h) / J(h)`` [sr]: film irradiance per unit display radiance (uniform display)."""
+        return self.throughput(band, height_mm) / self.jacobian(band, height_mm)
+
+    def relative_illumination(self, band: int, height_mm) -> np.ndarray:
+        """``(P/J)(h) / (P/J)(0)``: the relative illumination (cos⁴, vignetting, Fresnel, distortion)."""
+        return self.irradiance_per_radiance_sr(band, height_mm) / self.irradiance_per_radiance_sr(band, 0.0)
+
+    # ---- PSF rasters and energy ---------------------------------------------------------------
+    def kernel(self, band: int, fld: int, *, pixel_pitch_um: float, half_px: int,
+               angle_rad: float = 0.0, mirror: bool = True) -> np.ndarray:
+        """PSF ``fld`` of ``band`` as a ``(2R+1)²`` kernel, its radial axis turned to ``angle_rad``.
+
+        The kernel is centred on the energy centroid; its sum is the energy captured by the support.
+        """
+        self._check(band, fld)
+        if not (np.isfinite(pixel_pitch_um) and pixel_pitch_um > 0):
+            raise ValueError(f"pixel_pitch_um must be positive, got {pixel_pitch_um!r}")
+        if not (isinstance(half_px, (int, np.integer)) and half_px >= 0):
+            raise ValueError(f"half_px must be a non-negative integer, got {half_px!r}")
+        p = pixel_pitch_um * 1e-3
+        u = self.radial_mm[band, fld].astype(np.float64) / p
+        v = self.tangential_mm[band, fld].astype(np.float64) / p
+        w = self.weight[band, fld].astype(np.float64)
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        if mirror:
+            u = np.concatenate([u, u])
+            v = np.concatenate([v, -v])
+            w = np.concatenate([w, w]) * 0.5
+        return splat_bilinear(u * c - v * s, u * s + v * c, w, int(half_px))
+
+    def encircled_energy(self, band: int, fld: int, radius_px, *, pixel_pitch_um: float) -> np.ndarray:
+        """Fraction of the PSF's energy within ``radius_px`` of its centroid (exact, from the rays)."""
+        self._check(band, fld)
+        p = pixel_pitch_um * 1e-3
+        d = np.hypot(self.radial_mm[band, fld], self.tangential_mm[band, fld]).astype(np.float64) / p
+        w = self.weight[band, fld].astype(np.float64)
+        order = np.argsort(d)
+        cw = np.cumsum(w[order])
+        idx = np.searchsorted(d[order], np.asarray(radius_px, dtype=np.float64), side="right")
+        return np.where(idx > 0, cw[np.maximum(idx - 1, 0)], 0.0)
+
+    def support_half_px(self, *, pixel_pitch_um: float, energy: float = 0.999) -> np.ndarray:
+        """(B, F) smallest square half-width (px) holding ``energy`` of each PSF (Chebyshev radius).
+
+        The tail of the thin-plate lens is wide and almost flat: it is kept, not cropped; the
+        captured fraction is reported by :meth:`captured_energy`.
+        """
+        if not (0.0 < energy <= 1.0):
+            raise ValueError(f"energy must be in (0, 1], got {energy!r}")
+        p = pixel_pitch_um * 1e-3
+        out = np.zeros((self.n_bands, self.n_fields), dtype=np.int64)
+        for b in range(self.n_bands):
+            for f in range(self.n_fields):
+                d = np.maximum(np.abs(self.radial_mm[b, f]), np.abs(self.tangential_mm[b, f])).astype(np.float64) / p
+                w = self.weight[b, f].astype(np.float64)
+                order = np.argsort(d)
+                cw = np.cumsum(w[order])
+                k = min(int(np.searchsorted(cw, energy * cw[-1] - 1e-12)), d.size - 1)
+                # + 1 px: the tent splat reaches one pixel further; rotated kernels need the diagonal
+                out[b, f] = int(math.ceil(d[order][k] * math.sqrt(2.0))) + 1
+        return out
+
+    def captured_energy(self, half_px: int, *, pixel_pitch_um: float) -> np.ndarray:
+        """(B, F) fraction of each PSF's energy inside a ``(2R+1)²`` kernel (worst over azimuths)."""
+        out = np.zeros((self.n_bands, self.n_fields))
+        for b in range(self.n_bands):
+            for f in range(self.n_fields):
+                out[b, f] = min(self.kernel(b, f, pixel_pitch_um=pixel_pitch_um, half_px=half_px,
+                                            angle_rad=a).sum() for a in (0.0, math.pi / 4))
+        return out
+
+    def summary(self) -> dict:
+        """JSON-ready figures: throughput, distortion, ray counts, timings."""
+        return {
+            "lens": self.lens_name,
+            "sensor_z_mm": self.sensor_z_mm,
+            "object_distance_mm": self.object_distance_mm,
+            "wavelengths_nm": self.wavelengths_nm.tolist(),
+            "field_heights_mm": self.field_heights_mm.tolist(),
+            "image_heights_mm": self.image_heights_mm.tolist(),
+            "throughput_sr": self.throughput_sr.tolist(),
+            "tir_fraction": (self.n_tir / np.maximum(self.n_traced, 1)).tolist(),
+            "clipped_fraction": (self.n_clipped / np.maximum(self.n_traced, 1)).tolist(),
+            **self.info,
+        }
+
+
+def _entrance_radius_mm(lens) -> float:
+    radii = [float(s.semi_aperture_mm) for s in getattr(lens, "surfaces", ())]
+    stop = getattr(lens, "stop", None)
+    if stop is not None:
+        radii.append(0.5 * float(stop.diameter_mm))
+    if not radii:
+        raise PSFMapError(f"lens {getattr(lens, 'name', lens)!r} has neither surfaces nor a stop: "
+                          "cannot size the entrance disc")
+    return max(radii)
+
+
+def _trace(lens, origins, directions, wavelength_nm):
+    from simcapture.optics.trace import trace_rays
+    return trace_rays(lens, origins, directions, wavelength_nm)
+
+
+def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, field_heights_mm,
+                    wavelengths_nm, rays_per_psf: int = 65536, seed: int = 0,
+                    entrance_z_mm: float = 0.0, entrance_radius_mm: float | None = None,
+                    tracer=None) -> PSFMap:
+    """Forward-trace a radial line of PSFs for each wavelength.
+
+    Parameters
+    ----------
+    lens
+        A :mod:`simcapture.optics` lens (``trace_rays`` is used unless ``tracer`` is given).
+    sensor_z_mm
+        Film plane z (mm), behind the last surface.
+    object_distance_mm
+        Display distance (mm, > 0): the display plane is ``z = -object_distance_mm``.
+    field_heights_mm
+        Display heights (mm, >= 0, increasing); 0 (the axis) is prepended if missing.
+    wavelengths_nm
+        One wavelength per band (the renderer's band wavelength, so the map matches its IOR).
+    rays_per_psf
+        Rays per field and band (rounded up to a square for the stratification).
+    entrance_z_mm, entrance_radius_mm
+        The sampling disc (aiming plane; any plane works since the measure is the projected solid
+        angle). Default radius: 1.15 x the largest clear semi-aperture + 0.5 mm; it is enlarged
+        automatically if rays near its rim still pass, so it never clips the bundle.
+    tracer
+        ``tracer(lens, origins_mm, directions, wavelength_nm) -> TraceResult``; default
+        :func:`simcapture.optics.trace.trace_rays`.
+    """
+    t0 = time.perf_counter()
+    trace = tracer or _trace
+    if not (np.isfinite(object_distance_mm) and object_distance_mm > 0):
+        raise ValueError(f"object_distance_mm must be a positive distance, got {object_distance_mm!r}")
+    if not np.isfinite(sensor_z_mm):
+        raise ValueError(f"sensor_z_mm must be finite, got {sensor_z_mm!r}")
+    h = np.asarray(field_heights_mm, dtype=np.float64).ravel()
+    if h.size == 0 or np.any(~np.isfinite(h)) or np.any(h < 0) or np.any(np.diff(h) <= 0):
+        raise ValueError(f"field_heights_mm must be non-negative, finite and increasing, got {h.tolist()}")
+    if h[0] != 0.0:
+        h = np.concatenate([[0.0], h])
+    lam = np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64)).ravel()
+    if lam.size == 0 or np.any(~np.isfinite(lam)) or np.any(lam <= 0):
+        raise ValueError(f"wavelengths_nm must be positive and finite, got {lam.tolist()}")
+    hmax = float(h[-1]) if h[-1] > 0 else 1.0
+    h_near = 1e-2 * hmax                                   # near-axis field for g'(0)
+    fields = np.concatenate([h, [h_near]])
+    nf = fields.size
+    radius = entrance_radius_mm or 1.15 * _entrance_radius_mm(lens) + 0.5
+    rng = np.random.default_rng(seed)
+    n_side = int(math.ceil(math.sqrt(rays_per_psf)))
+    n = n_side * n_side
+    nb = lam.size
+    out = {k: np.zeros((nb, nf - 1, n), dtype=np.float32) for k in ("rad", "tan", "w")}
+    counts = {k: np.zeros((nb, nf - 1), dtype=np.int64) for k in ("traced", "alive", "tir", "clipped")}
+    image_h = np.zeros((nb, nf - 1))
+    thr = np.zeros((nb, nf - 1))
+    mag0 = np.zeros(nb)
+    trace_s = 0.0
+    for _attempt in range(4):
+        rim_hits = 0
+        for b in range(nb):
+            ax, ay = stratified_disc(n, radius, rng)
+            # same aperture pattern for every field, turned by a random angle per field (decorrelates)
+            ox = np.repeat(fields, n)
+            angles = rng.uniform(0, 2 * np.pi, nf)
+            angles[-1] = angles[0]      # common random numbers: g'(0) from a centroid difference
+            rot = np.repeat(angles, n)
+            axx = np.tile(ax, nf) * np.cos(rot) - np.tile(ay, nf) * np.sin(rot)
+            ayy = np.tile(ax, nf) * np.sin(rot) + np.tile(ay, nf) * np.cos(rot)
+            origins = np.stack([ox, np.zeros_like(ox), np.full_like(ox, -object_distance_mm)], axis=1)
+            d = np.stack([axx - ox, ayy, np.full_like(ox, entrance_z_mm + object_distance_mm)], axis=1)
+            rho = np.linalg.norm(d, axis=1)
+            d /= rho[:, None]
+            cos2 = d[:, 2] ** 2
+            ts = time.perf_counter()
+            res = trace(lens, origins, d, float(lam[b]))
+            trace_s += time.perf_counter() - ts
+            alive = np.asarray(res.alive, dtype=bool)
+            pos = np.asarray(res.positions, dtype=np.float64)
+            dirs = np.asarray(res.directions, dtype=np.float64)
+            tw = np.where(alive, np.asarray(res.weight, dtype=np.float64), 0.0)
+            dz = dirs[:, 2]
+            ok = alive & (dz > 0) & (tw > 0)
+            tt = np.where(ok, (sensor_z_mm - pos[:, 2]) / np.where(ok, dz, 1.0), 0.0)
+            if np.any(ok & (tt < -1e-9)):
+                raise PSFMapError(f"sensor_z_mm = {sensor_z_mm} lies in front of the lens' last surface "
+                                  f"(rays would have to go backwards to reach it)")
+            fx = np.where(ok, pos[:, 0] + tt * dirs[:, 0], 0.0)
+            fy = np.where(ok, pos[:, 1] + tt * dirs[:, 1], 0.0)
+            w = np.where(ok, tw * cos2 / rho**2 * (math.pi * radius**2 / n), 0.0)
+            r_ap = np.hypot(axx, ayy)
+            rim_hits += int(np.sum(ok & (r_ap > 0.97 * radius)))
+            tir = np.asarray(getattr(res, "tir", np.zeros_like(alive)), dtype=bool)
+            clipped = np.asarray(getattr(res, "clipped", np.zeros_like(alive)), dtype=bool)
+            xc_axis = 0.0
+            for f in range(nf):
+                sl = slice(f * n, (f + 1) * n)
+                wf = w[sl]
+                tot = wf.sum()
+                if not tot > 0:
+                    raise PSFMapError(f"no light from the display point at h = {fields[f]:.4g} mm reaches the "
+                                      f"film at {lam[b]:.1f} nm (all rays clipped or totally reflected)")
+                xc = float(np.sum(wf * fx[sl]) / tot)
+                if f == 0:
+                    xc_axis = xc
+                if f == nf - 1:
+                    mag0[b] = abs(xc - xc_axis) / h_near
+                    continue
+                e = math.copysign(1.0, xc) if fields[f] > 0 else -1.0
+                out["rad"][b, f] = np.where(ok[sl], (fx[sl] - xc) * e, 0.0)
+                out["tan"][b, f] = np.where(ok[sl], fy[sl], 0.0)
+                out["w"][b, f] = wf / tot
+                image_h[b, f] = abs(xc) if fields[f] > 0 else 0.0
+                thr[b, f] = tot
+                counts["traced"][b, f] = n
+                counts["alive"][b, f] = int(np.sum(ok[sl]))
+                counts["tir"][b, f] = int(np.sum(tir[sl]))
+                counts["clipped"][b, f] = int(np.sum(clipped[sl]))
+        if rim_hits == 0:
+            break
+        radius *= 1.25                                    # the disc clipped the bundle: enlarge, retrace
+    else:
+        raise PSFMapError(f"rays still pass at the rim of a {radius:.3g} mm entrance disc: the lens' aperture "
+                          "data look inconsistent")
+    info = {"rays_per_psf": n, "entrance_radius_mm": radius, "entrance_z_mm": entrance_z_mm,
+            "trace_time_s": trace_s, "total_time_s": time.perf_counter() - t0, "seed": seed,
+            "rays_traced": int(n * nf * nb)}
+    return PSFMap(lens_name=str(getattr(lens, "name", "lens")), sensor_z_mm=float(sensor_z_mm),
+                  object_distance_mm=float(object_distance_mm), wavelengths_nm=lam, field_heights_mm=h,
+                  image_heights_mm=image_h, axial_magnification=mag0, throughput_sr=thr,
+                  radial_mm=out["rad"], tangential_mm=out["tan"], weight=out["w"],
+                  n_traced=counts["traced"], n_alive=counts["alive"], n_tir=counts["tir"],
+                  n_clipped=counts["clipped"], info=info)

@@ -1,0 +1,113 @@
+"""Spatially varying convolution engine against brute force and against scipy's fftconvolve."""
+
+import numpy as np
+import pytest
+from scipy.signal import fftconvolve
+
+from simcapture.psf.svconv import (brute_force_sv_convolution, low_rank_operator, node_weights,
+                                   pixel_polar, polar_nodes)
+
+SHAPE = (48, 52)
+CENTER = ((SHAPE[1] - 1) / 2, (SHAPE[0] - 1) / 2)
+HALF = 7
+RMAX = float(np.hypot(*CENTER))
+
+
+def gauss_kernel(r, phi, half=HALF):
+    """Anisotropic Gaussian, widening and shifting outward with field (a coma-like PSF), sum 1."""
+    q = r / RMAX
+    s_rad, s_tan, shift = 0.7 + 2.2 * q**2, 0.7 + 0.8 * q, 1.2 * q
+    a = np.arange(-half, half + 1, dtype=np.float64)
+    yy, xx = np.meshgrid(-a, a, indexing="ij")           # row offset a -> y = -a (y up)
+    er = np.array([np.cos(phi), np.sin(phi)])
+    u = xx * er[0] + yy * er[1] - shift
+    v = -xx * er[1] + yy * er[0]
+    k = np.exp(-0.5 * (u / s_rad) ** 2 - 0.5 * (v / s_tan) ** 2)
+    return k / k.sum()
+
+
+def test_weights_are_a_continuous_partition_of_unity():
+    nodes = polar_nodes(np.linspace(0, RMAX, 6), arc_spacing_px=6.0)
+    w = node_weights(nodes, SHAPE, CENTER)
+    s = np.asarray(w.sum(axis=1)).ravel()
+    np.testing.assert_allclose(s, 1.0, atol=1e-12)
+    assert w.min() >= 0.0
+    dense = w.toarray().reshape(*SHAPE, -1)
+    # continuity: neighbouring pixels' weights differ by at most one pixel / node spacing (no seams)
+    step = max(np.abs(np.diff(dense, axis=0)).max(), np.abs(np.diff(dense, axis=1)).max())
+    assert step < 0.5
+
+
+def test_shift_invariant_equals_fftconvolve():
+    rng = np.random.default_rng(1)
+    img = rng.random(SHAPE)
+    ker = rng.random((2 * HALF + 1, 2 * HALF + 1))
+    ker /= ker.sum()
+    nodes = polar_nodes(np.linspace(0, RMAX, 4), arc_spacing_px=10.0)
+    w = node_weights(nodes, SHAPE, CENTER)
+    op = low_rank_operator(np.repeat(ker[None], nodes.n_nodes, axis=0), w, SHAPE)
+    assert op.rank == 1
+    ref = fftconvolve(img, ker, mode="same")
+    np.testing.assert_allclose(op.apply(img), ref, rtol=0, atol=1e-12 * ref.max())
+
+
+def _rel_rmse(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b**2)))
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_spatially_varying_matches_brute_force_and_converges(seed):
+    from skimage import data, transform
+    img = transform.resize(data.camera().astype(float) / 255.0, SHAPE, anti_aliasing=True)
+    img = np.roll(img, seed * 5, axis=1)
+    ref = brute_force_sv_convolution(img, gauss_kernel, CENTER)
+    errs = []
+    for n_rings, arc in ((3, 20.0), (6, 8.0), (14, 3.0)):
+        nodes = polar_nodes(np.linspace(0, RMAX, n_rings), arc_spacing_px=arc)
+        kern = np.stack([gauss_kernel(nodes.ring_radii_px[i], a)
+                         for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
+        op = low_rank_operator(kern, node_weights(nodes, SHAPE, CENTER), SHAPE, rel_tol=0.0)
+        errs.append(_rel_rmse(op.apply(img), ref))
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 2e-3, errs
+    # a blur that ignores the field variation is far worse: the test can tell
+    flat = fftconvolve(img, gauss_kernel(0.0, 0.0), mode="same")
+    assert _rel_rmse(flat, ref) > 10 * errs[2]
+
+
+def test_rank_truncation_reports_its_residual_and_conserves_energy():
+    nodes = polar_nodes(np.linspace(0, RMAX, 8), arc_spacing_px=5.0)
+    kern = np.stack([gauss_kernel(nodes.ring_radii_px[i], a)
+                     for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
+    w = node_weights(nodes, SHAPE, CENTER)
+    full = low_rank_operator(kern, w, SHAPE, rel_tol=0.0)
+    low = low_rank_operator(kern, w, SHAPE, rel_tol=2e-2)
+    assert low.rank < full.rank and low.rel_residual <= 2e-2 and full.rel_residual < 1e-6
+    # energy: a source far from the border keeps all its energy (kernels sum to 1)
+    src = np.zeros(SHAPE)
+    src[20:28, 22:30] = 1.0
+    out = full.apply(src)
+    assert out.sum() == pytest.approx(src.sum(), rel=1e-10)
+    assert low.apply(src).sum() == pytest.approx(src.sum(), rel=3e-2)
+
+
+def test_pixel_polar_orientation_is_y_up():
+    rad, phi = pixel_polar((3, 3), (1.0, 1.0))
+    assert rad[1, 1] == 0.0 and phi[0, 1] == pytest.approx(np.pi / 2) and phi[1, 2] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("bad", [[1.0, 2.0], [0.0, 2.0, 1.0], [0.0, np.nan]])
+def test_bad_rings_are_rejected(bad):
+    with pytest.raises(ValueError, match="ring_radii_px"):
+        polar_nodes(bad, 3.0)
+
+
+def test_nonfinite_input_is_rejected():
+    nodes = polar_nodes([0.0, 10.0], 5.0)
+    op = low_rank_operator(np.ones((nodes.n_nodes, 3, 3)) / 9, node_weights(nodes, (8, 8), (3.5, 3.5)), (8, 8))
+    img = np.ones((8, 8))
+    img[2, 2] = np.inf
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        op.apply(img)
+    with pytest.raises(ValueError, match="shape"):
+        op.apply(np.ones((7, 8)))
