@@ -335,7 +335,7 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
         Rays per field and band (rounded up to a square for the stratification).
     entrance_z_mm, entrance_radius_mm
         The sampling disc (aiming plane; any plane works since the measure is the projected solid
-        angle). Default radius: 1.15 x the largest clear semi-aperture + 0.5 mm; it is enlarged
+        angle). Default radius: 1.15 x the largest clear semi-aperture + min(0.5 mm, 20 %); it is enlarged
         automatically if rays near its rim still pass, so it never clips the bundle.
     tracer
         ``tracer(lens, origins_mm, directions, wavelength_nm) -> TraceResult``; default
@@ -359,7 +359,8 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     h_near = 1e-2 * hmax                                   # near-axis field for g'(0)
     fields = np.concatenate([h, [h_near]])
     nf = fields.size
-    radius = entrance_radius_mm or 1.15 * _entrance_radius_mm(lens) + 0.5
+    r_clear = _entrance_radius_mm(lens)
+    radius = entrance_radius_mm or 1.15 * r_clear + min(0.5, 0.2 * r_clear)
     rng = np.random.default_rng(seed)
     n_side = int(math.ceil(math.sqrt(rays_per_psf)))
     n = n_side * n_side
