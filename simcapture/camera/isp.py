@@ -1,0 +1,252 @@
+"""Minimal ISP: black subtraction, normalisation, white balance, demosaic, colour matrix, sRGB preview.
+
+Steps of :func:`run_isp` (raw DN ``(H, W)`` -> linear RGB ``(H, W, 3)``):
+
+1. ``x = (raw − black) / (white − black)`` (:func:`normalise_raw`): 1.0 is the raw clip level; negative
+   values from read noise are kept (clip only for previews), so that averages stay unbiased.
+2. White balance: per-CFA-colour gains (G = 1) applied to the mosaic. Default ``"display"``: the gains that
+   make the LCD's white neutral, computed from the display's and camera's spectra
+   (:func:`display_white_balance`) — the known calibration white of the lab, independent of image content,
+   so every capture of a data set is balanced alike. ``"gray_world"`` (:func:`gray_world_white_balance`,
+   the mosaic's channel means made equal) and ``"none"`` are options.
+3. Demosaic with colour-demosaicing: ``"malvar2004"`` (Malvar, He & Cutler 2004, default), ``"menon2007"``
+   (DDFAPD), ``"bilinear"``.
+4. Colour matrix: a 3x3 ``M`` from white-balanced camera RGB to linear sRGB (IEC 61966-2-1 primaries,
+   D65), least-squares fitted (:func:`fit_colour_matrix`) on the camera's responses to the display's
+   primaries, white and greys against their CIE 1931 XYZ -> sRGB values (:func:`display_colour_matrix`).
+   The camera response to a displayed colour is linear in the display's linear drive, ``cam = C·rgb`` and
+   ``XYZ = X·rgb``, so over everything the display can show the fit is exact: ``M ∝ M_sRGB · X · C⁻¹``
+   (no metamerism error; objects with other spectra, e.g. the 3-D scene, would need a broader training set).
+   ``M`` is scaled so that the display white maps to equal sRGB values (``M·1 = 1`` for a D65 white).
+
+:func:`srgb_encode` makes previews (clip to [0, 1], inverse sRGB EOTF).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simcapture.spectral import Bands
+
+from .bayer import cfa_masks, channel_means, validate_pattern
+from .sensor import SensorConfig, expected_electrons
+
+__all__ = [
+    "IspConfig",
+    "DEMOSAIC_METHODS",
+    "WHITE_BALANCE_METHODS",
+    "normalise_raw",
+    "gray_world_white_balance",
+    "display_camera_response",
+    "display_white_balance",
+    "apply_white_balance",
+    "demosaic",
+    "fit_colour_matrix",
+    "display_colour_matrix",
+    "apply_colour_matrix",
+    "run_isp",
+    "process_raw",
+    "srgb_encode",
+    "XYZ_TO_SRGB",
+]
+
+DEMOSAIC_METHODS = ("malvar2004", "menon2007", "bilinear")
+WHITE_BALANCE_METHODS = ("display", "gray_world", "none")
+
+#: CIE XYZ -> linear sRGB (IEC 61966-2-1, D65), from colour-science's sRGB colourspace.
+XYZ_TO_SRGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
+
+
+@dataclass(frozen=True)
+class IspConfig:
+    """ISP choices (see module docstring). ``output``: ``"srgb_linear"`` (colour matrix applied) or
+    ``"camera"`` (white-balanced camera RGB, no matrix)."""
+
+    white_balance: str = "display"
+    demosaic: str = "malvar2004"
+    output: str = "srgb_linear"
+
+    def __post_init__(self):
+        if self.white_balance not in WHITE_BALANCE_METHODS:
+            raise ValueError(f"IspConfig.white_balance: {self.white_balance!r} not one of {WHITE_BALANCE_METHODS}")
+        if self.demosaic not in DEMOSAIC_METHODS:
+            raise ValueError(f"IspConfig.demosaic: {self.demosaic!r} not one of {DEMOSAIC_METHODS}")
+        if self.output not in ("srgb_linear", "camera"):
+            raise ValueError(f"IspConfig.output: {self.output!r} not one of ('srgb_linear', 'camera')")
+
+
+def normalise_raw(raw_dn, black_level_dn: float, white_level_dn: float, *, clip: bool = False) -> np.ndarray:
+    """``(raw − black) / (white − black)`` as float64; ``clip`` to [0, 1] optionally."""
+    r = np.asarray(raw_dn, dtype=np.float64)
+    if not white_level_dn > black_level_dn:
+        raise ValueError(f"normalise_raw: white_level_dn ({white_level_dn}) must exceed black_level_dn ({black_level_dn})")
+    x = (r - black_level_dn) / (white_level_dn - black_level_dn)
+    return np.clip(x, 0.0, 1.0) if clip else x
+
+
+def gray_world_white_balance(cfa, pattern: str = "RGGB") -> np.ndarray:
+    """Gains ``(3,)`` (G = 1) that equalise the mosaic's R, G, B means (gray-world assumption)."""
+    m = channel_means(cfa, pattern)
+    if not np.all(m > 0):
+        raise ValueError(f"gray_world_white_balance: channel means must be > 0, got {m.tolist()} (black image?)")
+    return m[1] / m
+
+
+def display_camera_response(bands: Bands, lcd, sensor: SensorConfig, *, qe=None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean photo-electrons per unit radiance drive, in the band model the sensor uses.
+
+    Returns ``(C, c_black)``: ``C[k, c]`` electrons in camera channel k per unit linear drive of primary c,
+    and ``c_black[k]`` for the black level, for a unit-étendue pixel (radiance × 1 sr·m² → irradiance
+    1 W/m²/nm per W/sr/m²/nm). Only ratios are used (white balance, colour matrix), so the étendue cancels.
+    """
+    from simcapture.display import black_band_radiance, primaries_band_radiance
+
+    P = primaries_band_radiance(bands, lcd)  # (B, 3)
+    k = black_band_radiance(bands, lcd)  # (B,)
+    cols = []
+    for L in (P[:, 0], P[:, 1], P[:, 2], k):
+        E = np.broadcast_to(L[:, None, None], (len(bands), 2, 2))
+        e = expected_electrons(E, bands, sensor, qe=qe)  # a 2x2 tile holds every CFA colour
+        m = cfa_masks((2, 2), sensor.cfa_pattern)
+        cols.append(np.array([e[m[j]].mean() for j in range(3)]))
+    C = np.stack(cols[:3], axis=1)
+    return C, cols[3]
+
+
+def display_white_balance(bands: Bands, lcd, sensor: SensorConfig, *, qe=None) -> np.ndarray:
+    """Gains ``(3,)`` (G = 1) that make the display white (code 1, 1, 1) neutral in camera RGB."""
+    C, c0 = display_camera_response(bands, lcd, sensor, qe=qe)
+    white = C.sum(axis=1) + c0
+    if not np.all(white > 0):
+        raise ValueError(f"display_white_balance: camera response to the display white {white.tolist()} has a zero channel")
+    return white[1] / white
+
+
+def apply_white_balance(cfa, gains, pattern: str = "RGGB") -> np.ndarray:
+    """Multiply each CFA colour of a mosaic by its gain (float64 copy)."""
+    a = np.asarray(cfa, dtype=np.float64)
+    g = np.asarray(gains, dtype=np.float64)
+    if g.shape != (3,) or not np.all(np.isfinite(g)) or np.any(g <= 0):
+        raise ValueError(f"apply_white_balance: gains must be 3 finite positive numbers, got {g.tolist()}")
+    m = cfa_masks(a.shape, pattern)
+    out = a.copy()
+    for k in range(3):
+        out[m[k]] *= g[k]
+    return out
+
+
+def demosaic(cfa, pattern: str = "RGGB", method: str = "malvar2004") -> np.ndarray:
+    """Full RGB ``(H, W, 3)`` float64 from a mosaic, with colour-demosaicing."""
+    import colour_demosaicing as cd
+
+    p = validate_pattern(pattern)
+    a = np.asarray(cfa, dtype=np.float64)
+    if a.ndim != 2 or min(a.shape) < 2:
+        raise ValueError(f"demosaic: expected an (H, W) mosaic with H, W >= 2, got shape {a.shape}")
+    funcs = {"malvar2004": cd.demosaicing_CFA_Bayer_Malvar2004, "menon2007": cd.demosaicing_CFA_Bayer_Menon2007,
+             "bilinear": cd.demosaicing_CFA_Bayer_bilinear}
+    if method not in funcs:
+        raise ValueError(f"demosaic: method {method!r} not one of {DEMOSAIC_METHODS}")
+    # colour-demosaicing convolves with scipy's "reflect" border (edge pixel repeated), which swaps the CFA
+    # phase beyond the border and corrupts the outermost pixels. Padding by an even width with numpy's
+    # "reflect" (edge not repeated: index -k -> k) keeps every pixel's CFA colour; the pad is cropped off.
+    pad = 4
+    ap = np.pad(a, pad, mode="reflect") if min(a.shape) > pad else np.pad(a, pad, mode="wrap")
+    out = np.asarray(funcs[method](ap, p), dtype=np.float64)
+    return out[pad:-pad, pad:-pad]
+
+
+def fit_colour_matrix(camera_rgb, target_rgb) -> np.ndarray:
+    """Least-squares 3x3 ``M`` with ``target ≈ camera @ M.T`` over N >= 3 training colours ``(N, 3)``."""
+    A = np.asarray(camera_rgb, dtype=np.float64)
+    T = np.asarray(target_rgb, dtype=np.float64)
+    if A.ndim != 2 or A.shape[1] != 3 or A.shape != T.shape or A.shape[0] < 3:
+        raise ValueError(f"fit_colour_matrix: need camera and target of one shape (N >= 3, 3), got {A.shape}, {T.shape}")
+    M_T, _, rank, _ = np.linalg.lstsq(A, T, rcond=None)
+    if rank < 3:
+        raise ValueError("fit_colour_matrix: training colours are degenerate (rank < 3)")
+    return M_T.T
+
+
+def display_colour_matrix(bands: Bands, lcd, sensor: SensorConfig, *, wb_gains=None, qe=None) -> np.ndarray:
+    """Colour matrix white-balanced camera RGB -> linear sRGB, fitted over the display (module docstring).
+
+    Training colours: the three primaries at full drive, the white, and greys 0.25, 0.5 (black level
+    included in each). ``M`` is scaled so that the display white maps to sRGB values equal to its
+    white-balanced green response (``M @ 1 = 1`` when the display white is D65).
+    """
+    from simcapture.display import display_spectra
+    from simcapture.display.lcd import _integrate_against_cmfs
+
+    C, c0 = display_camera_response(bands, lcd, sensor, qe=qe)
+    g = display_white_balance(bands, lcd, sensor, qe=qe) if wb_gains is None else np.asarray(wb_gains, float)
+    s = display_spectra(lcd)
+    X = _integrate_against_cmfs((s.wavelength_nm, s.primaries), (0, 1, 2)).T  # (XYZ, primary)
+    x0 = _integrate_against_cmfs((s.wavelength_nm, s.black), (0, 1, 2))[0]
+    drives = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [0.25, 0.25, 0.25], [0.5, 0.5, 0.5]], float)
+    cam = (drives @ C.T + c0) * g
+    xyz = drives @ X.T + x0
+    white_cam_g = (C.sum(axis=1) + c0)[1] * g[1]
+    white_Y = (X.sum(axis=1) + x0)[1]
+    target = xyz @ XYZ_TO_SRGB.T * (white_cam_g / white_Y)
+    return fit_colour_matrix(cam, target)
+
+
+def apply_colour_matrix(rgb, M) -> np.ndarray:
+    """``rgb @ M.T`` for an ``(..., 3)`` image."""
+    M = np.asarray(M, dtype=np.float64)
+    if M.shape != (3, 3):
+        raise ValueError(f"apply_colour_matrix: M must be 3x3, got {M.shape}")
+    return np.asarray(rgb, dtype=np.float64) @ M.T
+
+
+def run_isp(raw_dn, sensor: SensorConfig, *, wb_gains=None, colour_matrix=None, demosaic_method: str = "malvar2004",
+            origin_px: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Raw DN ``(H, W)`` -> linear RGB ``(H, W, 3)`` float32 (1.0 = raw white level before white balance).
+
+    ``wb_gains`` None: gray-world on this raw. ``colour_matrix`` None: camera RGB out (no matrix).
+    """
+    from .bayer import pattern_at
+
+    pattern = pattern_at(sensor.cfa_pattern, *origin_px)
+    x = normalise_raw(raw_dn, sensor.black_level_dn, sensor.white_level_dn)
+    if x.ndim != 2:
+        raise ValueError(f"run_isp: raw must be (H, W), got shape {x.shape}")
+    g = gray_world_white_balance(x, pattern) if wb_gains is None else wb_gains
+    rgb = demosaic(apply_white_balance(x, g, pattern), pattern, demosaic_method)
+    if colour_matrix is not None:
+        rgb = apply_colour_matrix(rgb, colour_matrix)
+    return rgb.astype(np.float32)
+
+
+def process_raw(raw_dn, sensor: SensorConfig, isp: IspConfig = IspConfig(), *, bands: Bands | None = None,
+                lcd=None, qe=None, origin_px: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, dict]:
+    """:func:`run_isp` with the choices of ``isp``; ``bands`` and ``lcd`` are needed for the display-based
+    white balance and colour matrix. Returns ``(rgb (H, W, 3) float32, info)`` with the gains and matrix used.
+    """
+    if (isp.white_balance == "display" or isp.output == "srgb_linear") and (bands is None or lcd is None):
+        raise ValueError("process_raw: white_balance='display' and output='srgb_linear' need bands= and lcd= "
+                         "(the display the camera looks at)")
+    if isp.white_balance == "display":
+        g = display_white_balance(bands, lcd, sensor, qe=qe)
+    elif isp.white_balance == "gray_world":
+        from .bayer import pattern_at
+
+        g = gray_world_white_balance(normalise_raw(raw_dn, sensor.black_level_dn, sensor.white_level_dn),
+                                     pattern_at(sensor.cfa_pattern, *origin_px))
+    else:
+        g = np.ones(3)
+    M = display_colour_matrix(bands, lcd, sensor, wb_gains=g, qe=qe) if isp.output == "srgb_linear" else None
+    rgb = run_isp(raw_dn, sensor, wb_gains=g, colour_matrix=M, demosaic_method=isp.demosaic, origin_px=origin_px)
+    return rgb, {"white_balance": isp.white_balance, "wb_gains": np.asarray(g).tolist(), "demosaic": isp.demosaic,
+                 "output": isp.output, "colour_matrix": None if M is None else M.tolist()}
+
+
+def srgb_encode(linear) -> np.ndarray:
+    """sRGB-encoded preview in [0, 1] (clip, then the inverse sRGB EOTF of IEC 61966-2-1)."""
+    from simcapture.display.transfer import eotf_inverse_sRGB
+
+    a = np.nan_to_num(np.asarray(linear, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0)
+    return eotf_inverse_sRGB(np.clip(a, 0.0, 1.0))
