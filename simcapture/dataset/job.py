@@ -38,7 +38,7 @@ from .executors import WorkerCrashed, run_tasks
 from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, latest_records, read_manifest
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
-from .worker import TMP_PREFIX, FatalOutputError, _fatal, data_digest, is_fatal_output_error
+from .worker import TMP_PREFIX, FatalOutputError, fatal_output_error, data_digest, is_fatal_output_error
 
 __all__ = ["JobError", "JobSummary", "resolve_config", "prepare_output", "generate", "sample_finished",
            "disk_usage_bytes", "spec_task"]
@@ -172,7 +172,7 @@ def prepare_output(cfg: DatasetConfig, out: Path, config_text: str | None, specs
                 tmp.write_text(config_text)
         io.write_json(job_file, dict(info, created_utc=_utc_now()))
     except OSError as exc:
-        raise _fatal(exc, f"cannot write into {out}") from None
+        raise fatal_output_error(exc, f"cannot write into {out}") from None
     return info
 
 
@@ -344,7 +344,7 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
     try:
         manifest = Manifest(out / MANIFEST_NAME)
     except OSError as exc:
-        raise _fatal(exc, f"cannot open {out / MANIFEST_NAME}") from None
+        raise fatal_output_error(exc, f"cannot open {out / MANIFEST_NAME}") from None
     results = run_tasks([spec_task(s, samples_dir) for s in todo], executor=executor, workers=workers, address=address)
     try:
         with manifest, closing(results):
@@ -356,7 +356,7 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
                         _commit_files(result, samples_dir)
                     except OSError as exc:
                         if is_fatal_output_error(exc):
-                            raise _fatal(exc, f"storing sample {spec.sample_id} failed") from None
+                            raise fatal_output_error(exc, f"storing sample {spec.sample_id} failed") from None
                         raise
                 elif result.get("tmp_dir"):
                     shutil.rmtree(result["tmp_dir"], ignore_errors=True)
@@ -364,7 +364,7 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
                 try:
                     manifest.append(rec)
                 except OSError as exc:
-                    raise _fatal(exc, f"appending to {out / MANIFEST_NAME} failed") from None
+                    raise fatal_output_error(exc, f"appending to {out / MANIFEST_NAME} failed") from None
                 latest[spec.sample_id] = rec
                 summary.commit_s += time.perf_counter() - tc
                 summary.sample_s += result.get("time_s") or 0.0

@@ -34,7 +34,7 @@ from simcapture import io
 from .renderers import make_renderer
 from .sources import SourceError, crop_box, load_source
 
-__all__ = ["FATAL_ERRNOS", "FatalOutputError", "is_fatal_output_error", "init_worker", "get_renderer", "run_sample",
+__all__ = ["FATAL_ERRNOS", "FatalOutputError", "is_fatal_output_error", "fatal_output_error", "init_worker", "get_renderer", "run_sample",
            "file_digests", "data_digest", "TMP_PREFIX", "SampleWorker"]
 
 TMP_PREFIX = ".tmp-"
@@ -49,19 +49,36 @@ class FatalOutputError(io.OutputError):
     """Writing the dataset's output failed in a way that retrying other samples cannot fix."""
 
 
+def _output_errno(exc: BaseException) -> int | None:
+    """The fatal errno behind ``exc``, if any. Libraries that write files in C (OpenEXR, Mitsuba's
+    bitmap writer) raise ``RuntimeError`` with the C library's message instead of an ``OSError``:
+    those are recognised by the ``strerror`` text of a fatal errno, through the exception chain."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in FATAL_ERRNOS:
+            return exc.errno
+        text = str(exc)
+        for code in FATAL_ERRNOS:
+            if os.strerror(code) in text:
+                return code
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def is_fatal_output_error(exc: BaseException) -> bool:
-    return isinstance(exc, io.OutputError) or (isinstance(exc, OSError) and exc.errno in FATAL_ERRNOS)
+    """Whether ``exc`` means the output cannot be written (disk full, permission, read-only)."""
+    return isinstance(exc, io.OutputError) or _output_errno(exc) is not None
 
 
-def _fatal(exc: OSError, what: str) -> FatalOutputError:
+def fatal_output_error(exc: BaseException, what: str) -> FatalOutputError:
+    code = _output_errno(exc) if not isinstance(exc, OSError) or exc.errno is None else exc.errno
     reason = {errno.ENOSPC: "no space left on device (disk full)", errno.EDQUOT: "disk quota exceeded",
-              errno.EROFS: "read-only file system"}.get(exc.errno)
-    if reason is None and exc.errno in (errno.EACCES, errno.EPERM):
-        reason = "permission denied"
-    reason = reason or str(exc)
+              errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
+              errno.EPERM: "permission denied"}.get(code, str(exc))
     where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
-    err = FatalOutputError(exc.errno, f"{what}: {reason}{where}")
-    return err
+    detail = "" if isinstance(exc, OSError) else f" [{type(exc).__name__}: {exc}]"
+    return FatalOutputError(code, f"{what}: {reason}{where}{detail}")
 
 
 def init_worker(threads: int | None = None) -> None:
@@ -142,7 +159,7 @@ def run_sample(task: dict) -> dict:
         renderer, res["load_time_s"] = get_renderer(p["method"], p["scene"], p["defines"])
     except Exception as exc:
         if is_fatal_output_error(exc):
-            raise _fatal(exc, "cannot create the renderer's output") from None
+            raise fatal_output_error(exc, "cannot create the renderer's output") from None
         return finish(error=f"renderer could not be created: {type(exc).__name__}: {exc}")
 
     # 3. render into a temporary sample folder
@@ -151,14 +168,14 @@ def run_sample(task: dict) -> dict:
     try:
         tmp.mkdir(parents=True)
     except OSError as exc:
-        raise _fatal(exc, f"cannot create the sample folder {str(tmp)!r}") from None
+        raise fatal_output_error(exc, f"cannot create the sample folder {str(tmp)!r}") from None
     t_render = time.perf_counter()
     try:
         record = renderer.capture(img, tmp, task["seed"], dict(p["overrides"]))
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if is_fatal_output_error(exc):
-            raise _fatal(exc, f"writing sample {task['sample_id']} failed") from None
+            raise fatal_output_error(exc, f"writing sample {task['sample_id']} failed") from None
         if not isinstance(exc, Exception):
             raise
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
