@@ -1,0 +1,149 @@
+<?xml version="1.0" encoding="utf-8"?>
+<!--
+  The paper's lab (Peng et al. 2019): a Sony ILCE-7M2 (full frame, 5.97 um pixels) behind the
+  3 mm thin-plate deep-Fresnel PMMA lens, looking at an ASUS PA32UC monitor 1.2 m away.
+
+  Render:      python -m simcapture.render scenes/lcd.xml [-D name=value ...]
+  Plain load:  import simcapture.render (registers the `filmplane` sensor and the `lensfollow`
+               integrator), then mi.load_file("scenes/lcd.xml"). With only
+               `import simcapture.camera.filmplane`, pass integrator=path.
+
+  Coordinates: mm; the lens' first vertex at z = 0; light from the display travels +z; the display
+  at z = -display_distance; the film at z = +sensor_z.
+
+  How the file is used (simcapture.render.scene):
+  - The first block of <default>s are the capture parameters (override with -D name=value).
+  - The second block are values DERIVED from them (film pitch from resolution, sensor_z from the focus
+    solver, exit aperture from the lens, display size from the panel model). Their defaults here are
+    the values for the default parameters, so that mi.load_file works on this file alone;
+    simcapture.render always recomputes and passes them.
+  - The shapes `lens` and `stop` and the display texture are placeholders whose buffers
+    simcapture.render overwrites through mi.traverse: the lens with the tessellated preset
+    (analytic vertex normals), the stop with an absorbing annulus, the texture with the display's
+    per-band radiance (W sr^-1 m^-2 nm^-1), per band, without reloading.
+-->
+<scene version="3.0.0">
+    <!-- ================= capture parameters (-D name=value) ================= -->
+    <default name="image" value="skimage:astronaut"/>      <!-- file, or skimage:<name> -->
+    <default name="lens" value="peng2019_3mm_folded"/>      <!-- simcapture.optics preset -->
+    <default name="sensor_z" value="auto"/>                 <!-- film z in mm, or auto (focus solver) -->
+    <default name="focus" value="peak"/>                    <!-- auto focus criterion: peak | rms | paraxial -->
+    <default name="focus_wavelength" value="550"/>          <!-- nm -->
+    <default name="display" value="asus_pa32uc"/>           <!-- simcapture.display LCD preset -->
+    <default name="display_distance" value="1200"/>         <!-- mm from the lens' first vertex -->
+    <default name="display_x" value="0"/>                   <!-- display centre offset, mm -->
+    <default name="display_y" value="0"/>
+    <default name="display_yaw" value="0"/>                 <!-- rotation about +y, degrees -->
+    <default name="white_luminance" value="80"/>            <!-- cd/m^2 -->
+    <default name="texture" value="auto"/>                  <!-- display texture grid: auto | native | WxH -->
+    <default name="resolution" value="600x400"/>            <!-- film pixels (binned: 10x10 of 5.97 um) -->
+    <default name="film_width" value="35.82"/>              <!-- mm, 6000 x 5.97 um -->
+    <default name="spp" value="64"/>
+    <default name="batches" value="4"/>                     <!-- independent batches for the MC error -->
+    <default name="gt_spp" value="64"/>
+    <default name="gt" value="lens"/>                       <!-- ground-truth geometry: lens | none -->
+    <default name="bands" value="visible_30nm"/>
+    <default name="exposure" value="0.0333333"/>            <!-- s -->
+    <default name="iso" value="50"/>
+    <default name="seed" value="0"/>
+    <default name="out" value="out/lcd"/>
+    <default name="integrator" value="lensfollow"/>         <!-- lensfollow | path -->
+    <default name="max_depth" value="5"/>
+
+    <!-- ================= derived (recomputed by simcapture.render) ================= -->
+    <default name="lens_mode" value="mesh"/>
+    <default name="film_px_w" value="600"/>
+    <default name="film_px_h" value="400"/>
+    <default name="pixel_pitch_um" value="59.7"/>
+    <default name="sensor_z_mm" value="44.0"/>
+    <default name="aperture_z_mm" value="3.0"/>
+    <default name="aperture_diameter_mm" value="23.5"/>
+    <default name="focal_length_mm" value="44.0"/>
+    <default name="gt_sensor_z_mm" value="45.1"/>
+    <default name="gt_aperture_z_mm" value="-0.5"/>
+    <default name="gt_aperture_diameter_mm" value="23.5"/>
+    <default name="gt_focal_length_mm" value="43.4"/>
+    <default name="display_half_w" value="298.9"/>
+    <default name="display_half_h" value="199.3"/>
+    <default name="display_z" value="-1200"/>
+
+    <integrator type="$integrator">
+        <integer name="max_depth" value="$max_depth"/>
+    </integrator>
+
+    <!-- the capture camera: film-plane sensor shooting at the lens' exit aperture -->
+    <sensor type="filmplane" id="camera">
+        <string name="lens_mode" value="$lens_mode"/>
+        <float name="sensor_z" value="$sensor_z_mm"/>
+        <float name="pixel_pitch_um" value="$pixel_pitch_um"/>
+        <float name="aperture_z" value="$aperture_z_mm"/>
+        <float name="aperture_diameter" value="$aperture_diameter_mm"/>
+        <float name="focal_length" value="$focal_length_mm"/>
+        <sampler type="independent">
+            <integer name="sample_count" value="$spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$film_px_w"/>
+            <integer name="height" value="$film_px_h"/>
+            <string name="pixel_format" value="luminance"/>
+            <boolean name="sample_border" value="false"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <!-- ground truth: the ideal lens of the same focal length and pose on the same pixel grid -->
+    <sensor type="filmplane" id="gt_camera">
+        <string name="lens_mode" value="ideal"/>
+        <float name="sensor_z" value="$gt_sensor_z_mm"/>
+        <float name="pixel_pitch_um" value="$pixel_pitch_um"/>
+        <float name="aperture_z" value="$gt_aperture_z_mm"/>
+        <float name="aperture_diameter" value="$gt_aperture_diameter_mm"/>
+        <float name="focal_length" value="$gt_focal_length_mm"/>
+        <sampler type="independent">
+            <integer name="sample_count" value="$gt_spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$film_px_w"/>
+            <integer name="height" value="$film_px_h"/>
+            <string name="pixel_format" value="luminance"/>
+            <boolean name="sample_border" value="false"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <!-- the monitor: a Lambertian area emitter; its texture is the per-band radiance -->
+    <shape type="rectangle" id="display">
+        <transform name="to_world">
+            <scale x="$display_half_w" y="$display_half_h"/>
+            <rotate y="1" angle="$display_yaw"/>
+            <translate x="$display_x" y="$display_y" z="$display_z"/>
+        </transform>
+        <bsdf type="diffuse">
+            <float name="reflectance" value="0"/>
+        </bsdf>
+        <emitter type="area">
+            <texture type="bitmap" name="radiance">
+                <string name="filename" value="textures/placeholder.exr"/>
+                <boolean name="raw" value="true"/>
+                <string name="filter_type" value="nearest"/>
+                <string name="wrap_mode" value="clamp"/>
+            </texture>
+        </emitter>
+    </shape>
+
+    <!-- the lens (dielectric mesh) and the aperture stop (absorbing annulus): placeholders -->
+    <shape type="ply" id="lens">
+        <string name="filename" value="meshes/placeholder.ply"/>
+        <boolean name="face_normals" value="false"/>
+        <bsdf type="dielectric">
+            <float name="int_ior" value="1.4906"/>
+            <float name="ext_ior" value="1.0"/>
+        </bsdf>
+    </shape>
+    <shape type="ply" id="stop">
+        <string name="filename" value="meshes/placeholder.ply"/>
+        <bsdf type="diffuse">
+            <float name="reflectance" value="0"/>
+        </bsdf>
+    </shape>
+</scene>

@@ -1,0 +1,172 @@
+r"""``lensfollow``: a small integrator that follows the refracted ray through the lens.
+
+A camera looking at a self-luminous display through a dielectric lens needs one path per sample:
+film → (refract, refract, …) → emitter. Mitsuba's ``path`` integrator does that with max_depth ≥ 3
+(≥ 5 for internal-reflection ghosts), but it samples the dielectric's reflection/refraction choice,
+and its IOR is a Python float baked into the kernel, so every band's new IOR recompiles (~0.16 s,
+measured). This integrator
+
+- follows, at every dielectric interface, the **refracted** ray deterministically and multiplies the
+  path weight by the unpolarised Fresnel transmittance ``1 - F`` (ghosts from internal reflections
+  are dropped: a stated approximation; total internal reflection ends the path with weight 0);
+- reads the IOR from an opaque one-element array (:meth:`LensFollowIntegrator.set_eta`): a new band
+  reuses the compiled kernel;
+- adds the emission of the first emitter hit (front side), ends the path on any other surface
+  (the aperture stop, lens barrel: absorbing).
+
+It refracts about the interpolated **shading** normal (analytic normals of the lens mesh), as
+Mitsuba's ``dielectric`` does. Measured on this scene: ~1.7x faster per sample than ``path``
+(DESIGN.md). Use ``path`` (``integrator=path`` in the scenes) for ghosts.
+
+.. pluginparameters::
+
+ * - max_interfaces
+   - |int|
+   - Most dielectric interfaces a path may cross before it is dropped (Default: ``max_depth - 1``)
+ * - max_depth
+   - |int|
+   - Path segments, as ``path`` counts them (Default: 7)
+ * - eta
+   - |float|
+   - Relative IOR of the lens shapes (inside/outside); set per band (Default: 1.4906, PMMA at 587.6 nm)
+   - |exposed|
+ * - lens_ids
+   - |string|
+   - Comma-separated shape ids that are the lens (Default: every shape whose BSDF is ``dielectric``)
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+__all__ = ["PLUGIN_NAME", "register", "integrator_class"]
+
+PLUGIN_NAME = "lensfollow"
+
+
+def _make_class():
+    class LensFollowIntegrator(mi.SamplingIntegrator):
+        """Film → lens (refracted, Fresnel-weighted) → emitter; see the module docstring."""
+
+        def __init__(self, props: mi.Properties):
+            mi.SamplingIntegrator.__init__(self, props)
+            # ``max_depth`` (path segments, as Mitsuba's path integrator counts them) is accepted so a
+            # scene can switch integrators with one parameter: interfaces = max_depth - 1
+            depth = int(props.get("max_depth", 7))
+            self.max_interfaces = int(props.get("max_interfaces", max(1, depth - 1)))
+            if self.max_interfaces < 1:
+                raise ValueError(f"lensfollow: max_interfaces = {self.max_interfaces} must be >= 1")
+            ids = str(props.get("lens_ids", ""))
+            self.lens_ids = tuple(s.strip() for s in ids.split(",") if s.strip())
+            self._eta_value = float(props.get("eta", 1.4906))
+            self._check_eta(self._eta_value)
+            self.eta = self._opaque(self._eta_value)
+            self._lens_cache: tuple | None = None
+
+        @staticmethod
+        def _check_eta(value: float) -> None:
+            if not (value > 0.0 and value == value):
+                raise ValueError(f"lensfollow: eta = {value} must be a positive relative index of refraction")
+
+        @staticmethod
+        def _opaque(value: float):
+            if dr.is_jit_v(mi.Float):
+                return dr.opaque(mi.Float, float(value), 1)
+            return dr.scalar.ArrayXf([float(value)])
+
+        def set_eta(self, value: float) -> None:
+            """Set the lens IOR for the next render (no recompile under JIT)."""
+            value = float(value)
+            self._check_eta(value)
+            self._eta_value = value
+            self.eta = self._opaque(value)
+
+        def eta_value(self) -> float:
+            return self._eta_value
+
+        def traverse(self, cb) -> None:
+            cb.put("eta", self.eta, mi.ParamFlags.NonDifferentiable)
+
+        def parameters_changed(self, keys=None) -> None:
+            self.set_eta(float(self.eta[0]))
+
+        def _lens_shapes(self, scene):
+            key = id(scene)
+            if self._lens_cache is None or self._lens_cache[0] != key:
+                shapes = []
+                for sh in scene.shapes():
+                    if self.lens_ids:
+                        if sh.id() in self.lens_ids:
+                            shapes.append(sh)
+                    elif sh.bsdf() is not None and "Dielectric" in sh.bsdf().class_name():
+                        shapes.append(sh)
+                if self.lens_ids and len(shapes) != len(self.lens_ids):
+                    found = {s.id() for s in shapes}
+                    raise ValueError(f"lensfollow: lens_ids {sorted(set(self.lens_ids) - found)} not in the scene")
+                self._lens_cache = (key, shapes)
+            return self._lens_cache[1]
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            eta = self.eta if dr.is_jit_v(mi.Float) else self.eta[0]
+            lens_shapes = self._lens_shapes(scene)
+            ray = mi.Ray3f(ray)
+            throughput = mi.Spectrum(1.0)
+            result = mi.Spectrum(0.0)
+            alive = mi.Bool(active)
+            for _ in range(self.max_interfaces + 1):
+                si = scene.ray_intersect(ray, alive)
+                hit = alive & si.is_valid()
+                # emission of the first emitter reached (front side only, as the area emitter defines)
+                emitter = si.emitter(scene, hit)
+                hit_em = hit & (emitter != None)  # noqa: E711 (drjit pointer comparison)
+                result += dr.select(hit_em, throughput * emitter.eval(si, hit_em), 0.0)
+                on_lens = mi.Bool(False)
+                for sh in lens_shapes:
+                    on_lens |= si.shape == mi.ShapePtr(sh)
+                on_lens &= hit & ~hit_em
+                # refraction about the shading normal, unpolarised Fresnel transmittance
+                wi = si.to_local(-ray.d)
+                cos_i = mi.Frame3f.cos_theta(wi)
+                F, cos_t, eta_it, eta_ti = mi.fresnel(cos_i, eta)
+                wo_local = mi.refract(wi, cos_t, eta_ti)
+                tir = F >= 1.0
+                throughput *= dr.select(on_lens, 1.0 - F, 1.0)
+                alive = on_lens & ~tir
+                wo = si.to_world(wo_local)
+                ray = si.spawn_ray(wo)
+            return result, mi.Bool(True), []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self) -> str:
+            return (f"LensFollowIntegrator[max_interfaces={self.max_interfaces}, eta={self._eta_value}, "
+                    f"lens_ids={list(self.lens_ids) or 'all dielectric shapes'}]")
+
+    return LensFollowIntegrator
+
+
+_CLASSES: dict[str, type] = {}
+
+
+def integrator_class(variant: str | None = None) -> type:
+    variant = variant or mi.variant()
+    if variant is None:
+        raise RuntimeError("lensfollow: no Mitsuba variant is set; call simcapture.variants.set_variant() first")
+    if variant not in _CLASSES:
+        _CLASSES[variant] = _make_class()
+    return _CLASSES[variant]
+
+
+def register(variant: str | None = None) -> type:
+    """Register ``lensfollow`` for the current variant (selecting the mono variant if none is set)."""
+    if variant is None and mi.variant() is None:
+        from simcapture.variants import set_variant
+
+        set_variant("mono")
+    if variant is not None and variant != mi.variant():
+        mi.set_variant(variant)
+    cls = integrator_class()
+    mi.register_integrator(PLUGIN_NAME, lambda props: cls(props))
+    return cls

@@ -1,0 +1,241 @@
+"""Capture parameters: read from a scene file's ``<default>`` entries, overridden by ``-D name=value``.
+
+A scene file (``scenes/*.xml``) is a Mitsuba 3 scene whose first ``<default>`` entries are the
+capture parameters below; :func:`resolve_params` reads them, applies the user's overrides, converts
+and validates every value (a bad one raises :class:`ParameterError` naming the parameter, the value
+and what is allowed) and returns a frozen :class:`CaptureParams`.
+
+================== ========= ====================================================================
+name               unit      meaning
+================== ========= ====================================================================
+image                        display image: a file (PNG/JPEG/TIFF/EXR) or ``skimage:<name>``
+lens                         :mod:`simcapture.optics` preset (``peng2019_3mm_folded``, ``ideal`` ...)
+sensor_z           mm        film plane z, or ``auto`` (focus solver, criterion ``focus``)
+focus                        ``peak`` (encircled energy, DESIGN.md), ``rms`` or ``paraxial``
+focus_wavelength   nm        wavelength of the ``paraxial`` focus and of the GT chief-ray mapping
+display                      :mod:`simcapture.display` LCD preset
+display_distance   mm        display plane distance in front of the lens' first vertex
+display_x/_y       mm        display centre offset from the axis
+display_yaw        deg       display rotation about +y
+white_luminance    cd/m²     luminance of the display's white
+texture                      display texture grid: ``auto`` (≈ 2 texels per film-pixel footprint,
+                             area-averaged), ``native`` (the panel grid) or ``WxH``
+resolution         px        film ``WxH`` (binned pixels: the film is always ``film_width`` wide)
+film_width         mm        physical film width (35.82 = 6000 x 5.97 µm)
+spp                          samples per pixel (split into ``batches`` independent batches)
+batches                      independent sample batches for the Monte-Carlo error estimate
+gt_spp                       samples per pixel of the ground-truth render
+gt                           ground-truth geometry: ``lens`` (the lens' own distortion) or ``none``
+bands                        :func:`simcapture.spectral.get_bands` name or ``START:STOP:COUNT``
+exposure           s         exposure time (> 0)
+iso                          ISO speed (> 0)
+seed                         seed of the sampler and of the sensor noise
+out                          output folder
+integrator                   ``lensfollow`` (fast, no ghosts) or ``path`` (Mitsuba's, ghosts)
+max_depth                    path length limit (``path`` needs >= 3 for two refractions, 5 for ghosts)
+================== ========= ====================================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+__all__ = ["ParameterError", "CaptureParams", "PARAMETERS", "read_defaults", "resolve_params", "parse_defines"]
+
+
+class ParameterError(ValueError):
+    """A capture parameter with a bad value; the message names it, the value and what is allowed."""
+
+
+def _float(name, v, *, positive=False, nonneg=False, finite=True):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ParameterError(f"parameter {name!r} = {v!r} is not a number") from None
+    if finite and not math.isfinite(x):
+        raise ParameterError(f"parameter {name!r} = {v!r} must be finite")
+    if positive and not x > 0:
+        raise ParameterError(f"parameter {name!r} = {v!r} must be > 0")
+    if nonneg and x < 0:
+        raise ParameterError(f"parameter {name!r} = {v!r} must be >= 0")
+    return x
+
+
+def _int(name, v, *, minimum=None):
+    try:
+        f = float(v)
+        x = int(f)
+        if x != f:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ParameterError(f"parameter {name!r} = {v!r} is not an integer") from None
+    if minimum is not None and x < minimum:
+        raise ParameterError(f"parameter {name!r} = {v!r} must be >= {minimum}")
+    return x
+
+
+def _choice(name, v, choices):
+    v = str(v)
+    if v not in choices:
+        raise ParameterError(f"parameter {name!r} = {v!r} is not one of {', '.join(choices)}")
+    return v
+
+
+def _resolution(name, v) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(-?\d+)\s*[xX]\s*(-?\d+)\s*", str(v))
+    if not m:
+        raise ParameterError(f"parameter {name!r} = {v!r} must be WIDTHxHEIGHT in pixels, e.g. 600x400")
+    w, h = int(m.group(1)), int(m.group(2))
+    if w < 1 or h < 1:
+        raise ParameterError(f"parameter {name!r} = {v!r}: width and height must be >= 1 pixel")
+    return w, h
+
+
+def _texture(name, v):
+    v = str(v)
+    if v in ("auto", "native"):
+        return v
+    return _resolution(name, v)
+
+
+@dataclass(frozen=True)
+class CaptureParams:
+    """Validated capture parameters (see the module table). ``raw`` keeps the strings they came from."""
+
+    scene_file: Path
+    image: str = "skimage:astronaut"
+    lens: str = "peng2019_3mm_folded"
+    sensor_z_mm: float | None = None  # None: auto
+    focus: str = "peak"
+    focus_wavelength_nm: float = 550.0
+    display: str = "asus_pa32uc"
+    display_distance_mm: float = 1200.0
+    display_x_mm: float = 0.0
+    display_y_mm: float = 0.0
+    display_yaw_deg: float = 0.0
+    white_luminance_cd_m2: float = 80.0
+    texture: str | tuple = "auto"
+    resolution: tuple[int, int] = (600, 400)
+    film_width_mm: float = 35.82
+    spp: int = 64
+    batches: int = 4
+    gt_spp: int = 64
+    gt: str = "lens"
+    bands: str = "visible_30nm"
+    exposure_s: float = 1.0 / 30.0
+    iso: float = 50.0
+    seed: int = 0
+    out: str = "out/lcd"
+    integrator: str = "lensfollow"
+    max_depth: int = 5
+    raw: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
+
+    @property
+    def pixel_pitch_um(self) -> float:
+        return self.film_width_mm * 1000.0 / self.resolution[0]
+
+    @property
+    def film_size_mm(self) -> tuple[float, float]:
+        p = self.pixel_pitch_um * 1e-3
+        return self.resolution[0] * p, self.resolution[1] * p
+
+    def replace(self, **changes) -> "CaptureParams":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "raw"}
+        d["scene_file"] = str(self.scene_file)
+        d["sensor_z_mm"] = "auto" if self.sensor_z_mm is None else self.sensor_z_mm
+        d["resolution"] = f"{self.resolution[0]}x{self.resolution[1]}"
+        if isinstance(self.texture, tuple):
+            d["texture"] = f"{self.texture[0]}x{self.texture[1]}"
+        d["pixel_pitch_um"] = self.pixel_pitch_um
+        return d
+
+
+# name in the scene file -> (field, converter)
+def _spp(n, v):
+    return _int(n, v, minimum=1)
+
+
+PARAMETERS = {
+    "image": ("image", lambda n, v: str(v)),
+    "lens": ("lens", lambda n, v: str(v)),
+    "sensor_z": ("sensor_z_mm", lambda n, v: None if str(v) == "auto" else _float(n, v, positive=True)),
+    "focus": ("focus", lambda n, v: _choice(n, v, ("peak", "rms", "paraxial"))),
+    "focus_wavelength": ("focus_wavelength_nm", lambda n, v: _float(n, v, positive=True)),
+    "display": ("display", lambda n, v: str(v)),
+    "display_distance": ("display_distance_mm", lambda n, v: _float(n, v, positive=True)),
+    "display_x": ("display_x_mm", lambda n, v: _float(n, v)),
+    "display_y": ("display_y_mm", lambda n, v: _float(n, v)),
+    "display_yaw": ("display_yaw_deg", lambda n, v: _float(n, v)),
+    "white_luminance": ("white_luminance_cd_m2", lambda n, v: _float(n, v, positive=True)),
+    "texture": ("texture", _texture),
+    "resolution": ("resolution", _resolution),
+    "film_width": ("film_width_mm", lambda n, v: _float(n, v, positive=True)),
+    "spp": ("spp", _spp),
+    "batches": ("batches", lambda n, v: _int(n, v, minimum=1)),
+    "gt_spp": ("gt_spp", _spp),
+    "gt": ("gt", lambda n, v: _choice(n, v, ("lens", "none"))),
+    "bands": ("bands", lambda n, v: str(v)),
+    "exposure": ("exposure_s", lambda n, v: _float(n, v, positive=True)),
+    "iso": ("iso", lambda n, v: _float(n, v, positive=True)),
+    "seed": ("seed", lambda n, v: _int(n, v, minimum=0)),
+    "out": ("out", lambda n, v: str(v)),
+    "integrator": ("integrator", lambda n, v: _choice(n, v, ("lensfollow", "path"))),
+    "max_depth": ("max_depth", lambda n, v: _int(n, v, minimum=1)),
+}
+
+
+def read_defaults(scene_file: str | Path) -> dict[str, str]:
+    """The ``<default name=... value=...>`` entries of a Mitsuba scene file, in order."""
+    path = Path(scene_file)
+    if not path.is_file():
+        raise FileNotFoundError(f"scene file {str(path)!r} does not exist")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ParameterError(f"scene file {str(path)!r} is not valid XML: {exc}") from None
+    if root.tag != "scene":
+        raise ParameterError(f"scene file {str(path)!r}: root element is <{root.tag}>, expected <scene>")
+    return {el.get("name"): el.get("value") for el in root.iter("default")}
+
+
+def parse_defines(items) -> dict[str, str]:
+    """``["spp=64", "lens=ideal"]`` -> ``{"spp": "64", "lens": "ideal"}`` (the ``-D`` convention)."""
+    out = {}
+    for it in items or ():
+        if "=" not in it:
+            raise ParameterError(f"-D {it!r}: expected name=value")
+        k, v = it.split("=", 1)
+        k = k.strip()
+        if not k:
+            raise ParameterError(f"-D {it!r}: empty parameter name")
+        out[k] = v.strip()
+    return out
+
+
+def resolve_params(scene_file: str | Path, defines: Mapping[str, object] | None = None) -> CaptureParams:
+    """Scene-file defaults + ``defines`` -> validated :class:`CaptureParams`.
+
+    ``defines`` may only name capture parameters (see :data:`PARAMETERS`); derived values (e.g.
+    ``sensor_z_mm``) are computed, never set by hand.
+    """
+    defaults = read_defaults(scene_file)
+    defines = {str(k): str(v) for k, v in (defines or {}).items()}
+    unknown = sorted(set(defines) - set(PARAMETERS))
+    if unknown:
+        raise ParameterError(f"unknown parameter(s) {unknown}; valid: {', '.join(sorted(PARAMETERS))}")
+    raw = {k: v for k, v in defaults.items() if k in PARAMETERS}
+    raw.update(defines)
+    kw = {}
+    for name, value in raw.items():
+        field_name, conv = PARAMETERS[name]
+        kw[field_name] = conv(name, value)
+    return CaptureParams(scene_file=Path(scene_file), raw=dict(raw), **kw)

@@ -1,0 +1,549 @@
+"""Scene loading: a scene file + capture parameters -> a Mitsuba scene ready for the band loop.
+
+Design (how a ``scenes/*.xml`` file becomes the rendered scene)
+---------------------------------------------------------------
+1. :func:`simcapture.render.params.resolve_params` reads the file's capture parameters
+   (``<default>`` entries) and the ``-D`` overrides.
+2. :func:`plan_scene` computes everything *derived*, in numpy (:mod:`simcapture.optics`):
+   the lens preset, the film plane (``sensor_z=auto``: :func:`simcapture.optics.focus.best_focus`
+   with the stated criterion, evaluated for the native 5.97 µm pixel so that the focus does not
+   depend on the preview binning), the film pitch (``film_width / resolution``), the lens' exit
+   aperture (the disc the sensor samples), the chief-ray (centroid) mapping display -> film at
+   ``focus_wavelength`` (for the ground truth's distortion and for frustum culling), the visible
+   part of the display and the ground-truth ideal lens.
+3. :class:`RenderScene` loads the XML once with those derived values as Mitsuba parameters
+   (``mi.load_file(path, **derived)``) and overwrites the placeholders through ``mi.traverse``: the
+   ``lens`` mesh with the tessellated preset (analytic per-vertex normals, float32 at the hand-over),
+   the ``stop`` with an absorbing annulus, the display texture with the per-band radiance. Nothing is
+   reloaded between bands: the IOR is the ``lensfollow`` integrator's opaque parameter (or
+   ``lens.bsdf.eta`` for ``integrator=path``, which recompiles once per band), the texture data is
+   overwritten in place (same shape: no recompile).
+
+What is not built or traced
+---------------------------
+- The display rectangle is clipped to the part the camera can see (film boundary mapped through the
+  traced chief-ray mapping, plus a margin for the blur): texels outside are never uploaded.
+- :meth:`RenderScene.lit_pixels` finds the film pixels that receive light (a 8-spp pass with a
+  uniformly white display, dilated by a margin); only those are traced.
+- Bands are selected by :func:`simcapture.spectral.select_bands` (in :mod:`simcapture.render.session`).
+
+Texture orientation: Mitsuba's rectangle puts texture row 0 at its local -y edge, so the display
+image is flipped vertically at upload; column 0 is at local -x, which the camera sees on its left.
+The film reads out rotated by 180° (see :mod:`simcapture.camera.filmplane`). A test renders an
+asymmetric image and checks that the capture shows it upright and unmirrored.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .params import CaptureParams, ParameterError
+
+__all__ = ["ScenePlan", "plan_scene", "RenderScene", "chief_ray_mapping", "stop_annulus", "LensError",
+           "NATIVE_PIXEL_PITCH_UM"]
+
+#: Sony ILCE-7M2 pixel pitch (DESIGN.md): the focus criterion's pixel, independent of binning.
+NATIVE_PIXEL_PITCH_UM = 5.97
+#: Margin of the frustum culling on the display plane, as a fraction of the visible extent, plus mm.
+_CULL_MARGIN_FRAC, _CULL_MARGIN_MM = 0.05, 10.0
+
+
+class LensError(ParameterError):
+    """Unknown lens preset (lists the valid names)."""
+
+
+@dataclass
+class ScenePlan:
+    """Everything derived from the capture parameters (numpy only; JSON-able through :meth:`to_dict`)."""
+
+    params: CaptureParams
+    lens: object
+    lens_mode: str
+    sensor_z_mm: float
+    focus: dict
+    aperture_z_mm: float
+    aperture_diameter_mm: float
+    focal_length_mm: float
+    mapping: dict  # rho_mm (display radius) <-> r_film_mm (film radius) at focus_wavelength
+    gt: dict
+    display: dict
+    derived: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"lens": self.params.lens, "lens_kind": self.lens.kind, "lens_mode": self.lens_mode,
+                "orientation": getattr(self.lens, "orientation", None),
+                "focal_length_mm": self.focal_length_mm, "stop": {"z_mm": self.lens.stop.z_mm,
+                                                                  "diameter_mm": self.lens.stop.diameter_mm},
+                "sensor_z_mm": self.sensor_z_mm, "focus": self.focus,
+                "exit_aperture": {"z_mm": self.aperture_z_mm, "diameter_mm": self.aperture_diameter_mm},
+                "chief_ray_mapping": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                      for k, v in self.mapping.items()},
+                "gt": self.gt, "display": {k: v for k, v in self.display.items() if k != "lcd"},
+                "derived": self.derived}
+
+
+# ------------------------------------------------------------------------------------------------
+# optics (numpy)
+# ------------------------------------------------------------------------------------------------
+def _get_lens(name: str):
+    from simcapture.optics import LENSES, get_lens
+
+    if name not in LENSES:
+        raise LensError(f"unknown lens {name!r}; valid: {', '.join(sorted(LENSES))}")
+    return get_lens(name)
+
+
+def _focus(lens, p: CaptureParams) -> tuple[float, dict]:
+    from simcapture.optics.paraxial import paraxial_image
+
+    if p.sensor_z_mm is not None:
+        return float(p.sensor_z_mm), {"criterion": "given", "sensor_z_mm": float(p.sensor_z_mm)}
+    if lens.kind == "pinhole":
+        return float(lens.focal_length_mm), {"criterion": "none (pinhole: nominal focal length)",
+                                             "sensor_z_mm": float(lens.focal_length_mm)}
+    if p.focus == "paraxial" or lens.kind == "ideal":
+        z, mag = paraxial_image(lens, p.display_distance_mm, p.focus_wavelength_nm)
+        return float(z), {"criterion": "paraxial", "wavelength_nm": p.focus_wavelength_nm,
+                          "sensor_z_mm": float(z), "magnification": float(mag)}
+    from simcapture.optics.focus import best_focus
+
+    res = best_focus(lens, p.display_distance_mm, criterion=p.focus, pixel_pitch_um=NATIVE_PIXEL_PITCH_UM)
+    info = res.to_dict()
+    info["pixel_pitch_um"] = NATIVE_PIXEL_PITCH_UM
+    return float(res.sensor_z_mm), info
+
+
+def _exit_aperture(lens, sensor_z_mm: float, film_half_diag_mm: float) -> tuple[float, float]:
+    """The disc the film-plane sensor samples: in front of the film, covering the last surface.
+
+    For a curved last surface the disc sits at the surface's largest z (nearest the film) and its
+    radius is padded so that every film-to-surface ray crosses it inside: r_pad = R + (h + R)
+    (z_disc - z_min) / (sensor_z - z_disc), h the film half-diagonal.
+    """
+    if lens.kind != "refractive":
+        return float(lens.stop.z_mm), float(lens.stop.diameter_mm)
+    last = lens.surfaces[-1]
+    R = float(last.semi_aperture_mm)
+    r = np.linspace(0.0, R, 2049)
+    z = np.asarray(last.z(r), dtype=float)
+    z_max, z_min = float(z.max()), float(z.min())
+    if sensor_z_mm <= z_max:
+        raise ParameterError(f"parameter 'sensor_z' = {sensor_z_mm:.4g} mm lies inside the lens (its last surface "
+                             f"reaches z = {z_max:.4g} mm); the film must be behind the lens")
+    pad = (film_half_diag_mm + R) * (z_max - z_min) / (sensor_z_mm - z_max)
+    return z_max, 2.0 * (R + pad) * (1 + 1e-6)
+
+
+def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavelength_nm: float,
+                      rho_max_mm: float, n_fields: int = 33, n_pupil: int = 400) -> dict:
+    """Display radius -> film radius of the image centroid, by the numpy tracer.
+
+    Rays from the object point ``(0, rho, -object_distance)`` aimed at an area-uniform pattern on
+    the stop disc are traced through the lens; the Fresnel-weighted centroid of their crossings of
+    the film plane is the image point (film coordinates are inverted: r_film = -y). Returns
+    ``rho_mm`` and ``r_film_mm`` (both increasing), ``transmitted`` (mean weight) per field.
+    """
+    rho = np.linspace(0.0, max(rho_max_mm, 1e-3), n_fields)
+    if lens.kind == "pinhole":
+        m = sensor_z_mm / (object_distance_mm + lens.stop.z_mm)
+        return {"rho_mm": rho, "r_film_mm": rho * m, "method": "pinhole projection"}
+    if lens.kind == "ideal":
+        # the chief ray through the lens centre is undeviated: r = rho * s / o at any film distance
+        return {"rho_mm": rho, "r_film_mm": rho * sensor_z_mm / object_distance_mm, "method": "ideal chief ray"}
+    from simcapture.optics.focus import pupil_disk
+    from simcapture.optics.trace import trace_rays
+
+    pupil = pupil_disk(n_pupil) * (0.5 * lens.stop.diameter_mm)
+    r_out, trans = [], []
+    for y0 in rho:
+        o = np.array([0.0, y0, -object_distance_mm])
+        targets = np.column_stack([pupil, np.full(len(pupil), lens.stop.z_mm)])
+        d = targets - o
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        res = trace_rays(lens, np.broadcast_to(o, d.shape).copy(), d, wavelength_nm)
+        xy = res.at_z(sensor_z_mm)
+        w = res.weight
+        if w.sum() <= 0:
+            r_out.append(np.nan)
+            trans.append(0.0)
+            continue
+        r_out.append(-float((w * xy[:, 1]).sum() / w.sum()))
+        trans.append(float(w.mean()))
+    r_out = np.asarray(r_out)
+    ok = np.isfinite(r_out)
+    return {"rho_mm": rho[ok], "r_film_mm": r_out[ok], "transmitted": np.asarray(trans)[ok],
+            "method": f"Fresnel-weighted centroid of {n_pupil} stop rays at {wavelength_nm} nm"}
+
+
+def _fit_gt_distortion(mapping: dict, v_mm: float, o_mm: float, mode: str, r_max_mm: float) -> dict:
+    """Radial remap of the ideal lens' film point so that it sees what the real lens maps there.
+
+    The ideal lens images the display point at radius rho onto r_ideal = rho v / o; the real lens
+    onto r(rho). Remapping the ideal's film point p -> g(|p|) p with g(r) = rho(r) v / (o r) makes
+    the ground truth land where the capture does. ``mode='lens'``: g(r) = g0 (1 + k1 r² + k2 r⁴ + k3
+    r⁶), least squares; ``'none'``: g = g0 only (paraxial magnification of the real lens: same scale,
+    no distortion). Residual reported in µm on the film.
+    """
+    rho, r = np.asarray(mapping["rho_mm"]), np.asarray(mapping["r_film_mm"])
+    sel = (rho > 0) & (r > 0) & (r <= r_max_mm * 1.05)
+    if sel.sum() < 4:
+        sel = (rho > 0) & (r > 0)
+    g = rho[sel] * v_mm / (o_mm * r[sel])
+    rr = r[sel]
+    # paraxial limit from the smallest fields
+    g0_par = float(np.polyval(np.polyfit(rr[:4] ** 2, g[:4], 1), 0.0)) if len(rr) >= 4 else float(g[0])
+    if mode == "none":
+        coeffs = (g0_par, 0.0, 0.0, 0.0)
+    else:
+        A = np.column_stack([np.ones_like(rr), rr ** 2, rr ** 4, rr ** 6])
+        c, *_ = np.linalg.lstsq(A, g, rcond=None)
+        coeffs = (float(c[0]), float(c[1] / c[0]), float(c[2] / c[0]), float(c[3] / c[0]))
+    g0, k1, k2, k3 = coeffs
+    g_fit = g0 * (1 + k1 * rr ** 2 + k2 * rr ** 4 + k3 * rr ** 6)
+    # (g_fit - g) r is the error of the remapped film point; through the ideal lens and back onto the
+    # real film its scale is ~1 (both magnifications ~ v/o), so it is the film misalignment
+    resid_um = float(np.max(np.abs((g_fit - g) * rr)) * 1e3) if len(rr) else 0.0
+    return {"mode": mode, "g0": g0, "k1": k1, "k2": k2, "k3": k3, "fit_max_error_um": resid_um,
+            "distortion_at_edge_percent": float((g[-1] / g0_par - 1) * 100) if len(g) else 0.0}
+
+
+def stop_annulus(z_mm: float, inner_radius_mm: float, outer_radius_mm: float = 100.0, segments: int = 256):
+    """Vertices (V,3), faces (F,3), normals (V,3) of a flat ring in the plane z (an aperture stop).
+
+    The inner polygon circumscribes the hole's circle (vertices at r / cos(pi/N)), so the opening is
+    never smaller than the stop.
+    """
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    r_in = inner_radius_mm / math.cos(math.pi / segments)
+    inner = np.column_stack([r_in * np.cos(a), r_in * np.sin(a), np.full(segments, z_mm)])
+    outer = np.column_stack([outer_radius_mm * np.cos(a), outer_radius_mm * np.sin(a), np.full(segments, z_mm)])
+    V = np.vstack([inner, outer])
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    F = np.vstack([np.column_stack([i, segments + i, segments + j]), np.column_stack([i, segments + j, j])])
+    N = np.tile([0.0, 0.0, -1.0], (len(V), 1))
+    return V, F.astype(np.uint32), N
+
+
+def _display_plan(p: CaptureParams, lcd, mapping: dict, film_half_mm: tuple[float, float]) -> dict:
+    """Display rectangle (clipped to the visible frustum) and the texel window to upload."""
+    w_mm, h_mm = lcd.shown_size_mm
+    gw, gh = lcd.grid_px
+    info = {"shown_size_mm": [w_mm, h_mm], "grid_px": [gw, gh], "culled": False}
+    x0, x1, y0, y1 = -w_mm / 2, w_mm / 2, -h_mm / 2, h_mm / 2  # display-local extent (mm)
+    rho, r = np.asarray(mapping["rho_mm"]), np.asarray(mapping["r_film_mm"])
+    if p.display_yaw_deg == 0.0 and len(r) >= 2 and np.all(np.diff(r) > 0):
+        # film boundary -> display plane (inverse radial mapping; the image is inverted)
+        t = np.linspace(-1, 1, 65)
+        fx = np.concatenate([t * film_half_mm[0], np.full_like(t, film_half_mm[0]), t * film_half_mm[0],
+                             np.full_like(t, -film_half_mm[0])])
+        fy = np.concatenate([np.full_like(t, film_half_mm[1]), t * film_half_mm[1], np.full_like(t, -film_half_mm[1]),
+                             t * film_half_mm[1]])
+        fr = np.hypot(fx, fy)
+        if fr.max() <= r.max():
+            scale = np.interp(fr, r, rho) / np.maximum(fr, 1e-12)
+            vx, vy = fx * scale, fy * scale  # upright readout: film +x shows scene +x
+            ex, ey = vx.max() - vx.min(), vy.max() - vy.min()
+            mx, my = _CULL_MARGIN_FRAC * ex + _CULL_MARGIN_MM, _CULL_MARGIN_FRAC * ey + _CULL_MARGIN_MM
+            vis = (vx.min() - mx - p.display_x_mm, vx.max() + mx - p.display_x_mm,
+                   vy.min() - my - p.display_y_mm, vy.max() + my - p.display_y_mm)
+            cx0, cx1 = max(x0, vis[0]), min(x1, vis[1])
+            cy0, cy1 = max(y0, vis[2]), min(y1, vis[3])
+            if cx1 <= cx0 or cy1 <= cy0:
+                raise ParameterError(f"the display (offset {p.display_x_mm}, {p.display_y_mm} mm) is outside the "
+                                     f"camera's field of view")
+            if (cx0, cx1, cy0, cy1) != (x0, x1, y0, y1):
+                # snap to whole texels
+                tx, ty = w_mm / gw, h_mm / gh
+                c0 = int(math.floor((cx0 - x0) / tx))
+                c1 = int(math.ceil((cx1 - x0) / tx))
+                r0 = int(math.floor((y1 - cy1) / ty))  # row 0 = top (+y)
+                r1 = int(math.ceil((y1 - cy0) / ty))
+                c0, r0 = max(c0, 0), max(r0, 0)
+                c1, r1 = min(c1, gw), min(r1, gh)
+                info.update(culled=(c0, r0, c1, r1) != (0, 0, gw, gh), texel_window=[c0, r0, c1, r1])
+                x0, x1 = -w_mm / 2 + c0 * tx, -w_mm / 2 + c1 * tx
+                y1, y0 = h_mm / 2 - r0 * ty, h_mm / 2 - r1 * ty
+    info.setdefault("texel_window", [0, 0, gw, gh])
+    c0, r0, c1, r1 = info["texel_window"]
+    info["visible_fraction"] = (c1 - c0) * (r1 - r0) / float(gw * gh)
+    info.update(center_local_mm=[(x0 + x1) / 2, (y0 + y1) / 2], half_size_mm=[(x1 - x0) / 2, (y1 - y0) / 2])
+    return info
+
+
+def _texture_grid(p: CaptureParams, lcd, magnification: float) -> tuple[int, int] | None:
+    """Display texture grid: ``auto`` gives ~2 texels per film-pixel footprint (never finer than the panel)."""
+    if p.texture == "native":
+        return None
+    if isinstance(p.texture, tuple):
+        return p.texture
+    footprint_mm = p.pixel_pitch_um * 1e-3 / max(magnification, 1e-9)
+    tex_mm = footprint_mm / 2.0
+    w_mm, h_mm = lcd.shown_size_mm
+    sw, sh = lcd.shown_resolution_px
+    if tex_mm <= lcd.pixel_pitch_mm:
+        return None
+    return max(1, min(sw, int(round(w_mm / tex_mm)))), max(1, min(sh, int(round(h_mm / tex_mm))))
+
+
+def plan_scene(p: CaptureParams) -> ScenePlan:
+    """Compute every derived value of the scene (see the module docstring); no Mitsuba."""
+    from simcapture.display import get_lcd
+
+    lens = _get_lens(p.lens)
+    lens_mode = {"refractive": "mesh", "ideal": "ideal", "pinhole": "pinhole"}[lens.kind]
+    sensor_z, focus = _focus(lens, p)
+    fw, fh = p.film_size_mm
+    half_diag = 0.5 * math.hypot(fw, fh)
+    ap_z, ap_d = _exit_aperture(lens, sensor_z, half_diag)
+    if sensor_z <= ap_z:
+        raise ParameterError(f"parameter 'sensor_z' = {sensor_z:.4g} mm must lie behind the lens' exit aperture "
+                             f"(z = {ap_z:.4g} mm)")
+    try:
+        lcd = get_lcd(p.display, white_luminance_cd_m2=p.white_luminance_cd_m2)
+    except ValueError as exc:
+        raise ParameterError(f"parameter 'display': {exc}") from None
+    w_mm, h_mm = lcd.shown_size_mm
+    # farthest display point from the axis (for the mapping's range)
+    rho_max = math.hypot(abs(p.display_x_mm) + w_mm / 2, abs(p.display_y_mm) + h_mm / 2)
+    # field beyond which the film cannot see: film half-diagonal / paraxial magnification, +30 %
+    o = p.display_distance_mm
+    m_par = max(sensor_z / o, 1e-6)
+    rho_max = min(rho_max, 1.3 * half_diag / m_par)
+    mapping = chief_ray_mapping(lens, sensor_z, o, p.focus_wavelength_nm, rho_max)
+    # ground truth: an ideal lens of the same focal length in front of the lens (no mesh crosses its rays)
+    z_front = 0.0
+    if lens.kind == "refractive":
+        s0 = lens.surfaces[0]
+        z_front = float(np.min(s0.z(np.linspace(0, s0.semi_aperture_mm, 513))))
+    gt_plane = min(z_front, lens.stop.z_mm) - 0.5
+    f_gt = float(lens.focal_length_mm)
+    o_gt = o + gt_plane
+    if o_gt <= f_gt:
+        raise ParameterError(f"parameter 'display_distance' = {o} mm: the display must be farther than the focal "
+                             f"length ({f_gt:.4g} mm) for an ideal-lens ground truth")
+    v_gt = 1.0 / (1.0 / f_gt - 1.0 / o_gt)
+    gt = {"focal_length_mm": f_gt, "aperture_z_mm": gt_plane, "aperture_diameter_mm": float(lens.stop.diameter_mm),
+          "sensor_z_mm": gt_plane + v_gt, "object_distance_mm": o_gt}
+    gt.update(_fit_gt_distortion(mapping, v_gt, o_gt, p.gt, half_diag))
+    gt["why_default"] = ("gt=lens (default): the ground truth carries the thin-plate lens' own chief-ray mapping, "
+                         "so capture and GT align pixel for pixel and the raw capture is never resampled "
+                         "(its noise stays per-pixel independent); gt=none gives the undistorted scene at the "
+                         "lens' paraxial scale.")
+    rho_m, r_m = np.asarray(mapping["rho_mm"]), np.asarray(mapping["r_film_mm"])
+    magnification = float(r_m[1] / rho_m[1]) if len(r_m) > 1 and rho_m[1] > 0 else m_par  # near-axis |m|
+    tex = _texture_grid(p, lcd, magnification)
+    if tex is not None:
+        lcd = lcd.replace(texture_resolution_px=tuple(tex))
+    display = _display_plan(p, lcd, mapping, (fw / 2, fh / 2))
+    display.update(lcd=lcd, texture_px=list(lcd.grid_px), magnification=magnification,
+                   texel_pitch_mm=list(lcd.texel_pitch_mm), panel=lcd.to_dict())
+    plan = ScenePlan(p, lens, lens_mode, sensor_z, focus, ap_z, ap_d,
+                     f_gt if lens.kind != "pinhole" else float(lens.focal_length_mm), mapping, gt, display)
+    cx, cy = display["center_local_mm"]
+    yaw = math.radians(p.display_yaw_deg)
+    plan.derived = {
+        "lens_mode": lens_mode, "film_px_w": p.resolution[0], "film_px_h": p.resolution[1],
+        "pixel_pitch_um": p.pixel_pitch_um, "sensor_z_mm": sensor_z, "aperture_z_mm": ap_z,
+        "aperture_diameter_mm": ap_d, "focal_length_mm": plan.focal_length_mm,
+        "gt_sensor_z_mm": gt["sensor_z_mm"], "gt_aperture_z_mm": gt["aperture_z_mm"],
+        "gt_aperture_diameter_mm": gt["aperture_diameter_mm"], "gt_focal_length_mm": f_gt,
+        "display_half_w": display["half_size_mm"][0], "display_half_h": display["half_size_mm"][1],
+        # the clipped rectangle's centre: local offset rotated by the yaw (local x -> (cos, 0, -sin)),
+        # then the pose offset
+        "display_x": p.display_x_mm + cx * math.cos(yaw), "display_y": p.display_y_mm + cy,
+        "display_z": -o - cx * math.sin(yaw), "display_yaw": p.display_yaw_deg,
+        "spp": p.spp, "gt_spp": p.gt_spp, "integrator": p.integrator, "max_depth": p.max_depth,
+    }
+    return plan
+
+
+# ------------------------------------------------------------------------------------------------
+# Mitsuba
+# ------------------------------------------------------------------------------------------------
+def _xml_parameter_names(path: Path) -> set[str]:
+    import re
+
+    body = path.read_text()
+    return set(re.findall(r"\$([A-Za-z_][A-Za-z0-9_]*)", body))
+
+
+class RenderScene:
+    """The loaded Mitsuba scene of a :class:`ScenePlan` and the operations of the band loop.
+
+    Parameters
+    ----------
+    plan
+        From :func:`plan_scene`.
+    sag_tolerance_mm
+        Tessellation tolerance of the lens mesh (reported with the measured sag error).
+    """
+
+    def __init__(self, plan: ScenePlan, sag_tolerance_mm: float = 1e-4):
+        import drjit as dr
+        import mitsuba as mi
+
+        from simcapture.camera import filmplane
+        from simcapture.variants import set_variant
+
+        from . import integrator as lensfollow
+
+        t0 = time.perf_counter()
+        self.variant = mi.variant() or set_variant("mono")
+        filmplane.register()
+        lensfollow.register()
+        self.plan = plan
+        p = plan.params
+        path = Path(p.scene_file)
+        names = _xml_parameter_names(path)
+        values = {**{k: v for k, v in plan.derived.items()}}
+        kwargs = {k: (str(v) if not isinstance(v, str) else v) for k, v in values.items() if k in names}
+        self.scene = mi.load_file(str(path), **kwargs)
+        self.jit = dr.is_jit_v(mi.Float)
+        self.params = mi.traverse(self.scene)
+        self.sensors = {s.id(): s for s in self.scene.sensors()}
+        if "camera" not in self.sensors:
+            raise ParameterError(f"scene file {str(path)!r} has no sensor with id 'camera'")
+        self.integrator = self.scene.integrator()
+        shape_ids = {s.id() for s in self.scene.shapes()}
+        self.has_display = "display" in shape_ids
+        self.mesh_info = {}
+        if plan.lens_mode == "mesh":
+            if "lens" not in shape_ids or "stop" not in shape_ids:
+                raise ParameterError(f"scene file {str(path)!r} needs placeholder shapes 'lens' and 'stop' for "
+                                     f"lens {p.lens!r}")
+            from simcapture.optics.mesh import tessellate
+
+            mesh = tessellate(plan.lens, sag_tolerance_mm=sag_tolerance_mm)
+            self._set_mesh("lens", mesh.vertices, mesh.faces, mesh.normals)
+            self.mesh_info = {"triangles": int(mesh.n_triangles), "max_sag_error_mm": float(mesh.max_sag_error_mm),
+                              "sag_tolerance_mm": float(mesh.sag_tolerance_mm),
+                              "build_time_s": float(mesh.build_time_s)}
+            V, F, N = stop_annulus(plan.lens.stop.z_mm, 0.5 * plan.lens.stop.diameter_mm)
+            self._set_mesh("stop", V, F, N)
+        self.params.update()
+        self.texture_key = "display.emitter.radiance.data"
+        if self.has_display and self.texture_key not in self.params:
+            raise ParameterError(f"scene file {str(path)!r}: the display must carry a bitmap radiance texture")
+        self._eta = None
+        self.load_time_s = time.perf_counter() - t0
+
+    # -- placeholders ----------------------------------------------------------------------------
+    def _set_mesh(self, shape_id: str, V, F, N) -> None:
+        import mitsuba as mi
+
+        pr = self.params
+        pr[f"{shape_id}.vertex_positions"] = mi.Float(np.ascontiguousarray(V, dtype=np.float32).ravel())
+        pr[f"{shape_id}.vertex_normals"] = mi.Float(np.ascontiguousarray(N, dtype=np.float32).ravel())
+        pr[f"{shape_id}.faces"] = mi.UInt32(np.ascontiguousarray(F, dtype=np.uint32).ravel())
+
+    def set_eta(self, eta: float) -> None:
+        """Lens IOR for the next render: the integrator's opaque value (lensfollow) or the BSDF's eta (path)."""
+        if self.plan.lens_mode != "mesh":
+            return
+        if hasattr(self.integrator, "set_eta"):
+            self.integrator.set_eta(eta)
+        else:
+            self.params["lens.bsdf.eta"] = float(eta)
+            self.params.update()
+        self._eta = float(eta)
+
+    def set_display(self, radiance_hw: np.ndarray) -> None:
+        """Upload one band's display radiance ``(H, W)`` (W·sr⁻¹·m⁻²·nm⁻¹, row 0 = top of the image).
+
+        Only the visible texel window is uploaded; the array is flipped vertically for Mitsuba's
+        rectangle (row 0 at its -y edge).
+        """
+        import mitsuba as mi
+
+        c0, r0, c1, r1 = self.plan.display["texel_window"]
+        a = np.asarray(radiance_hw, dtype=np.float32)
+        if a.ndim != 2:
+            raise ValueError(f"set_display: radiance must be (H, W), got shape {a.shape}")
+        a = a[r0:r1, c0:c1][::-1]
+        if not self.jit:
+            a = np.repeat(a[..., None], 3, axis=2)  # scalar_rgb fallback: equal channels
+            self.params[self.texture_key] = mi.TensorXf(np.ascontiguousarray(a))
+        else:
+            self.params[self.texture_key] = mi.TensorXf(np.ascontiguousarray(a[..., None]))
+        self.params.update()
+
+    # -- rendering --------------------------------------------------------------------------------
+    def film_shape(self, sensor_id: str = "camera") -> tuple[int, int]:
+        s = self.sensors[sensor_id].film().size()
+        return int(s[1]), int(s[0])
+
+    def render_pixels(self, sensor_id: str, pixels: np.ndarray | None, spp: int, seed: int,
+                      max_lanes: int = 1 << 22) -> np.ndarray:
+        """Mean of (sensor weight x radiance) over ``spp`` samples for each listed pixel.
+
+        ``pixels``: flat indices ``row * W + col`` into the full film (None: all). Returns an (H, W)
+        float64 image (untraced pixels are 0): film irradiance in W·m⁻²·nm⁻¹ for radiance in
+        W·sr⁻¹·m⁻²·nm⁻¹. Under JIT the work is split into chunks of at most ``max_lanes`` samples
+        (memory); the scalar fallback renders the whole film with ``mi.render``.
+        """
+        import drjit as dr
+        import mitsuba as mi
+
+        sensor = self.sensors[sensor_id]
+        H, W = self.film_shape(sensor_id)
+        if not self.jit:
+            img = np.array(mi.render(self.scene, sensor=sensor, spp=int(spp), seed=int(seed) & 0x7FFFFFFF))
+            img = img[..., 0] if img.ndim == 3 else img
+            out = np.zeros((H, W))
+            if pixels is None:
+                return img.astype(np.float64)
+            out.flat[pixels] = img.flat[pixels]
+            return out
+        if pixels is None:
+            pixels = np.arange(H * W, dtype=np.uint32)
+        pixels = np.asarray(pixels, dtype=np.uint32)
+        out = np.zeros(H * W)
+        chunk = max(1, max_lanes // int(spp))
+        sampler_proto = sensor.sampler()
+        for c, start in enumerate(range(0, len(pixels), chunk)):
+            px = pixels[start:start + chunk]
+            n = len(px) * int(spp)
+            sampler = sampler_proto.clone()
+            sampler.seed(int((seed * 7919 + c) & 0xFFFFFFFF), n)
+            idx = dr.repeat(mi.UInt32(px), int(spp))
+            col = mi.Float(idx % W)
+            row = mi.Float(idx // W)
+            jitter = sampler.next_2d()
+            pos = mi.Point2f((col + jitter.x) / W, (row + jitter.y) / H)
+            ap = sampler.next_2d()
+            ray, weight = sensor.sample_ray(0.0, sampler.next_1d(), pos, ap)
+            L, valid, _ = self.integrator.sample(self.scene, sampler, mi.RayDifferential3f(ray), None, mi.Bool(True))
+            val = (weight * L)[0]
+            acc = dr.zeros(mi.Float, len(px))
+            dr.scatter_reduce(dr.ReduceOp.Add, acc, val, dr.repeat(dr.arange(mi.UInt32, len(px)), int(spp)))
+            out[px] = np.array(acc, dtype=np.float64) / int(spp)
+        return out.reshape(H, W)
+
+    def lit_pixels(self, spp: int = 8, margin_px: int | None = None, seed: int = 12345) -> tuple[np.ndarray, float]:
+        """Flat indices of the film pixels that receive light from the display (see the module docstring).
+
+        The display texture is temporarily set to a uniform radiance of 1 (same texel window and
+        shape, so no recompile); any pixel with a nonzero estimate, dilated by ``margin_px``
+        (default: 1 % of the film width, at least 2), is traced. Returns (indices, lit fraction).
+        """
+        from scipy.ndimage import binary_dilation
+
+        H, W = self.film_shape("camera")
+        if not self.has_display:
+            return np.arange(H * W, dtype=np.uint32), 1.0
+        c0, r0, c1, r1 = self.plan.display["texel_window"]
+        tex_w, tex_h = self.plan.display["texture_px"]
+        self.set_display(np.ones((tex_h, tex_w), np.float32))
+        img = self.render_pixels("camera", None, spp, seed)
+        mask = img > 0
+        if margin_px is None:
+            margin_px = max(2, int(round(0.01 * W)))
+        mask = binary_dilation(mask, iterations=int(margin_px)) if mask.any() else mask
+        idx = np.flatnonzero(mask.ravel()).astype(np.uint32)
+        return idx, float(mask.mean())

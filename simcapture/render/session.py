@@ -1,0 +1,370 @@
+"""The capture: band loop, sensor, ISP, aligned ground truth and the output files.
+
+:class:`CaptureSession` loads a scene once (:mod:`simcapture.render.scene`) and renders any number of
+captures (:meth:`CaptureSession.capture`), as the dataset job does across samples.
+
+Outline of one capture
+----------------------
+1. Display: decode the image, place it on the panel grid (:mod:`simcapture.display`), linear drive
+   ``lin (H, W, 3)``; band radiance ``L_b = black_b + lin · P_b`` (W·sr⁻¹·m⁻²·nm⁻¹), for the kept
+   bands only (:func:`simcapture.spectral.select_bands`, threshold 1e-3 of the strongest band in
+   every camera channel, on the display white × camera QE).
+2. For each kept band: the lens IOR ``n(λ_b)`` (PMMA dispersion of :mod:`simcapture.optics.materials`,
+   relative to air) and ``L_b`` are written into the loaded scene (no reload; the ``lensfollow``
+   integrator's IOR is opaque, so only band 1 compiles); ``batches`` independent batches of
+   ``spp / batches`` samples trace the lit film pixels. Result: band-averaged film irradiance
+   ``E_b (H, W)`` W·m⁻²·nm⁻¹ and its Monte-Carlo standard error (spread of the batch means / √K).
+3. Sensor (:func:`simcapture.camera.compute_raw`, EMVA 1288 stages, seeded): raw DN, RGGB.
+4. ISP (:func:`simcapture.camera.isp.process_raw`): linear sRGB (display white balance, colour matrix).
+5. Ground truth: the same display through the ideal lens of the same focal length and pose on the
+   same pixel grid (``gt_camera``), with the thin-plate lens' chief-ray mapping (``gt=lens``,
+   default: pixel-aligned with the capture) or undistorted (``gt=none``). The ideal lens has no
+   dispersion, so its band images are linear in the display's channels:
+   ``E_gt,b = black_b G_1 + Σ_c P_b,c G_c`` with four renders ``G_1, G_R, G_G, G_B`` of the unit
+   drive images. Camera RGB from the same QE, gains, white balance and colour matrix as the capture,
+   without noise, mosaic, full-well clip or dark signal.
+6. Files (all atomic, :mod:`simcapture.io`; ``capture.json`` last, so its presence marks a complete
+   capture): ``capture_raw.exr``, ``capture_rgb.exr``, ``gt_rgb.exr``, ``capture.png``, ``gt.png``
+   (previews share one scale: GT's 99.5th percentile -> 0.95, then sRGB), ``bands.exr`` with
+   ``--save-bands``, ``capture.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import platform
+import time
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from .params import CaptureParams, ParameterError, resolve_params
+from .scene import RenderScene, plan_scene
+
+__all__ = ["CaptureSession", "ImageError", "mc_relative_error", "load_image", "PER_CAPTURE_OVERRIDES"]
+
+#: Parameters that :meth:`CaptureSession.capture` may change without reloading the scene.
+PER_CAPTURE_OVERRIDES = ("exposure_s", "iso", "spp", "batches", "gt_spp", "seed")
+#: Preview scale: the GT's 99.5th percentile maps to this value before sRGB encoding.
+_PREVIEW_PERCENTILE, _PREVIEW_LEVEL = 99.5, 0.95
+
+
+class ImageError(ValueError):
+    """The display image cannot be found or read."""
+
+
+def load_image(spec):
+    """An image given as an array, a file path, or ``skimage:<name>`` (a scikit-image sample)."""
+    if isinstance(spec, np.ndarray):
+        return spec
+    s = str(spec)
+    if s.startswith("skimage:"):
+        import skimage.data
+
+        name = s.split(":", 1)[1]
+        fn = getattr(skimage.data, name, None)
+        if fn is None or not callable(fn):
+            raise ImageError(f"image {s!r}: scikit-image has no sample image {name!r} "
+                             f"(try skimage:astronaut, skimage:coffee, skimage:chelsea)")
+        return np.asarray(fn())
+    p = Path(s)
+    if not p.exists():
+        raise ImageError(f"image file {s!r} does not exist")
+    if not p.is_file():
+        raise ImageError(f"image {s!r} is not a file")
+    return p
+
+
+def mc_relative_error(batches: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """RMS relative standard error of the batch mean: ``sqrt(mean(se²)) / mean(estimate)`` over ``mask``.
+
+    ``batches``: (K, H, W) independent batch estimates (K >= 2); ``se = std(ddof=1) / sqrt(K)``.
+    """
+    b = np.asarray(batches, dtype=np.float64)
+    K = b.shape[0]
+    if K < 2:
+        return float("nan")
+    mean = b.mean(axis=0)
+    se2 = b.var(axis=0, ddof=1) / K
+    m = np.ones(mean.shape, bool) if mask is None else mask
+    denom = mean[m].mean()
+    return float(np.sqrt(se2[m].mean()) / denom) if denom > 0 else float("nan")
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in ("mitsuba", "drjit", "numpy", "scipy", "colour-science", "colour-demosaicing", "scikit-image",
+                "OpenEXR", "simcapture"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence([int(p) & 0xFFFFFFFF for p in parts]).generate_state(1)[0])
+
+
+class CaptureSession:
+    """Load a scene once, then render captures.
+
+    Parameters
+    ----------
+    scene_file
+        A scene file (``scenes/lcd.xml`` ...).
+    defines
+        ``-D`` overrides (``{"spp": "64", "lens": "ideal"}``), see :mod:`simcapture.render.params`.
+    method
+        ``"trace"`` (Mitsuba) or ``"fast"`` (:mod:`simcapture.psf.fast`, PSF-based).
+    progress
+        Show a tqdm bar (band k/N, spp, ETA).
+    """
+
+    def __init__(self, scene_file, defines: Mapping | None = None, *, method: str = "trace", progress: bool = False):
+        from simcapture.camera import get_sensor
+        from simcapture.spectral import get_bands, select_bands
+
+        t0 = time.perf_counter()
+        if method not in ("trace", "fast"):
+            raise ParameterError(f"method {method!r} is not one of trace, fast")
+        self.method = method
+        self.progress = progress
+        self.params: CaptureParams = resolve_params(scene_file, defines)
+        p = self.params
+        try:
+            self.all_bands = get_bands(p.bands)
+        except ValueError as exc:
+            raise ParameterError(f"parameter 'bands': {exc}") from None
+        self.plan = plan_scene(p)
+        self.lcd = self.plan.display["lcd"]
+        H, W = p.resolution[1], p.resolution[0]
+        # a film pixel coarser than the native 5.97 µm pitch is box-averaged irradiance read by ONE native
+        # pixel: exposure, noise and clipping are those of the real camera (a subsampled view of its raw)
+        self.sensor_config = get_sensor("sony_ilce7m2", width_px=W, height_px=H,
+                                        iso=p.iso, exposure_s=p.exposure_s)
+        from simcapture.camera.sensitivities import get_camera_sensitivity
+        from simcapture.display import display_spectra
+
+        spec = display_spectra(self.lcd)
+        cam = get_camera_sensitivity(self.sensor_config.sensitivity, peak_qe=self.sensor_config.peak_qe)
+        white = (spec.wavelength_nm, spec.white[:, None])
+        self.selection = select_bands(white, cam.table, self.all_bands)
+        self.bands = self.selection.bands
+        self.scene = RenderScene(self.plan)
+        self.variant = self.scene.variant
+        lens = self.plan.lens
+        self.eta = []
+        for lam in self.bands.center_nm:
+            if lens.kind == "refractive":
+                s0 = lens.surfaces[0]
+                self.eta.append(float(s0.material_after.n(lam) / s0.material_before.n(lam)))
+            else:
+                self.eta.append(1.0)
+        t1 = time.perf_counter()
+        self.lit_idx, self.lit_fraction = self.scene.lit_pixels()
+        self.lit_time_s = time.perf_counter() - t1
+        self._fast = None
+        self.load_time_s = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------------------------------------
+    def _display_linear(self, image) -> np.ndarray:
+        from simcapture.display import ImageFileError, linear_rgb, load_display_image
+
+        img = load_image(image)
+        try:
+            code = load_display_image(img, self.lcd)
+        except ImageFileError as exc:
+            raise ImageError(str(exc)) from None
+        return linear_rgb(code, self.lcd)
+
+    def _band_radiance(self):
+        from simcapture.display import black_band_radiance, primaries_band_radiance
+
+        return primaries_band_radiance(self.bands, self.lcd), black_band_radiance(self.bands, self.lcd)
+
+    def _fast_renderer(self):
+        if self._fast is None:
+            try:
+                from simcapture.psf.fast import FastRenderer, FastSettings, FilmGrid
+            except ImportError as exc:
+                raise ParameterError(f"--method fast needs simcapture.psf.fast ({exc})") from None
+            p = self.params
+            self._fast = FastRenderer(self.plan.lens, sensor_z_mm=self.plan.sensor_z_mm,
+                                      object_distance_mm=p.display_distance_mm,
+                                      film=FilmGrid(p.resolution[0], p.resolution[1], p.pixel_pitch_um),
+                                      wavelengths_nm=self.bands.center_nm, settings=FastSettings())
+        return self._fast
+
+    def capture(self, image=None, out_dir=None, seed: int | None = None, overrides: Mapping | None = None, *,
+                save_bands: bool = False) -> dict:
+        """Render one capture of ``image`` and write its files into ``out_dir``; returns the record.
+
+        ``overrides`` may change :data:`PER_CAPTURE_OVERRIDES` (no reload); anything else needs a new
+        session.
+        """
+        import dataclasses
+
+        from simcapture import io
+        from simcapture.camera import compute_raw, photons_per_pixel, sensor_band_qe
+        from simcapture.camera.isp import IspConfig, apply_colour_matrix, process_raw, srgb_encode
+
+        t_start = time.perf_counter()
+        p = self.params
+        ov = dict(overrides or {})
+        bad = sorted(set(ov) - set(PER_CAPTURE_OVERRIDES))
+        if bad:
+            raise ParameterError(f"capture overrides {bad} need a new CaptureSession; per-capture overrides: "
+                                 f"{', '.join(PER_CAPTURE_OVERRIDES)}")
+        for k in ("exposure_s", "iso"):
+            if k in ov and not float(ov[k]) > 0:
+                raise ParameterError(f"override {k!r} = {ov[k]!r} must be > 0")
+        for k in ("spp", "batches", "gt_spp"):
+            if k in ov and (int(ov[k]) != float(ov[k]) or int(ov[k]) < 1):
+                raise ParameterError(f"override {k!r} = {ov[k]!r} must be an integer >= 1")
+        if seed is not None:
+            ov["seed"] = seed
+        if "seed" in ov and int(ov["seed"]) < 0:
+            raise ParameterError(f"seed = {ov['seed']!r} must be >= 0")
+        p = p.replace(**{k: (int(v) if k in ("spp", "batches", "gt_spp", "seed") else float(v)) for k, v in ov.items()})
+        out = Path(out_dir if out_dir is not None else p.out)
+        io.ensure_writable_dir(out)  # fail before rendering, not after
+        cfg = dataclasses.replace(self.sensor_config, iso=p.iso, exposure_s=p.exposure_s)
+        lin = self._display_linear(image if image is not None else p.image)
+        P, black = self._band_radiance()
+        H, W = p.resolution[1], p.resolution[0]
+        B = len(self.bands)
+        K = max(1, min(p.batches, p.spp))
+        spp_b = [p.spp // K + (1 if j < p.spp % K else 0) for j in range(K)]
+
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=B * K + 4, unit="pass", dynamic_ncols=True,
+                       bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
+        import drjit as dr
+
+        jit = self.scene.jit
+        if jit:
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+            dr.kernel_history()
+        E = np.zeros((B, H, W), np.float64)
+        total_batches = np.zeros((K, H, W))
+        per_band = []
+        try:
+            if self.method == "fast":
+                t0 = time.perf_counter()
+                from simcapture.psf.fast import PanelGeometry
+
+                Lb = np.stack([black[b] + lin @ P[b] for b in range(B)])
+                w_mm, h_mm = self.lcd.shown_size_mm
+                E, info = self._fast_renderer().render_bands(
+                    Lb, PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm),
+                    background_radiance=0.0)
+                E = np.asarray(E, np.float64)
+                per_band = [{"center_nm": float(c), "time_s": (time.perf_counter() - t0) / B} for c in self.bands.center_nm]
+                rel_total = float("nan")
+                if bar:
+                    bar.update(B * K)
+            else:
+                for b in range(B):
+                    tb = time.perf_counter()
+                    lam = float(self.bands.center_nm[b])
+                    self.scene.set_eta(self.eta[b])
+                    self.scene.set_display(black[b] + lin @ P[b])
+                    imgs = np.zeros((K, H, W))
+                    for j in range(K):
+                        if bar:
+                            bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
+                        imgs[j] = self.scene.render_pixels("camera", self.lit_idx, spp_b[j], _seed(p.seed, b, j, 1))
+                        if bar:
+                            bar.update(1)
+                    E[b] = np.tensordot(np.asarray(spp_b, float), imgs, axes=1) / p.spp
+                    total_batches += imgs * self.bands.width_nm[b]
+                    hits = None
+                    if jit:
+                        hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
+                        hits = {"kernels": len(hist), "cache_hits": int(sum(bool(k.get("cache_hit")) for k in hist)),
+                                "codegen_backend_ms": float(sum(k.get("codegen_time", 0) + k.get("backend_time", 0)
+                                                                for k in hist))}
+                    lit_mask = np.zeros(H * W, bool)
+                    lit_mask[self.lit_idx] = True
+                    per_band.append({"center_nm": lam, "width_nm": float(self.bands.width_nm[b]),
+                                     "eta": self.eta[b], "time_s": time.perf_counter() - tb,
+                                     "mc_rel_error": mc_relative_error(imgs, lit_mask.reshape(H, W) & (E[b] > 0))
+                                     if K > 1 else None, "jit": hits})
+                m = total_batches.mean(axis=0) > 0
+                rel_total = mc_relative_error(total_batches, m) if K > 1 else float("nan")
+            # ground truth: four linear renders of the ideal lens
+            tg = time.perf_counter()
+            G = np.zeros((4, H, W))
+            basis = [np.ones(lin.shape[:2], np.float32)] + [lin[..., c] for c in range(3)]
+            for c, img in enumerate(basis):
+                if bar:
+                    bar.set_description(f"ground truth {c + 1}/4, {p.gt_spp} spp")
+                self.scene.set_display(img)
+                G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))
+                if bar:
+                    bar.update(1)
+            E_gt = black[:, None, None] * G[0] + np.einsum("bc,chw->bhw", P, G[1:])
+            gt_time = time.perf_counter() - tg
+        finally:
+            if bar:
+                bar.close()
+            if jit:
+                dr.set_flag(dr.JitFlag.KernelHistory, False)
+        render_time = time.perf_counter() - t_start
+
+        # sensor and ISP
+        rng = np.random.default_rng(_seed(p.seed, 0x5E45))
+        sens = compute_raw(E, self.bands, cfg, rng)
+        rgb, isp_info = process_raw(sens.raw_dn, cfg, IspConfig(), bands=self.bands, lcd=self.lcd)
+        qe = sensor_band_qe(self.bands, cfg)
+        photons = photons_per_pixel(E_gt, self.bands, cfg.pixel_pitch_um, cfg.exposure_s)  # (B, H, W)
+        e_gt = np.einsum("bhw,bk->hwk", photons, qe)
+        norm = e_gt * cfg.conversion_gain_dn_per_e / (cfg.white_level_dn - cfg.black_level_dn)
+        gt_rgb = norm * np.asarray(isp_info["wb_gains"])[None, None, :]
+        if isp_info["colour_matrix"] is not None:
+            gt_rgb = apply_colour_matrix(gt_rgb, np.asarray(isp_info["colour_matrix"]))
+        gt_rgb = gt_rgb.astype(np.float32)
+
+        # files: data first, the record last
+        scale = float(np.percentile(gt_rgb, _PREVIEW_PERCENTILE))
+        scale = _PREVIEW_LEVEL / scale if scale > 0 else 1.0
+        files = {}
+        hdr = {"simcapture": "capture", "units": "raw DN (black 512, white 16383)"}
+        files["capture_raw.exr"] = io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr)
+        files["capture_rgb.exr"] = io.write_exr(out / "capture_rgb.exr", rgb,
+                                                header={"units": "linear sRGB, 1 = raw white level before WB"})
+        files["gt_rgb.exr"] = io.write_exr(out / "gt_rgb.exr", gt_rgb,
+                                           header={"units": "linear sRGB, same scale as capture_rgb"})
+        files["capture.png"] = io.write_png(out / "capture.png", srgb_encode(rgb * scale))
+        files["gt.png"] = io.write_png(out / "gt.png", srgb_encode(gt_rgb * scale))
+        if save_bands:
+            chans = {f"E_{c:.1f}nm": E[b].astype(np.float32) for b, c in enumerate(self.bands.center_nm)}
+            files["bands.exr"] = io.write_exr(out / "bands.exr", chans,
+                                              header={"units": "film irradiance W m^-2 nm^-1 (band average)"})
+        total_time = time.perf_counter() - t_start
+        record = {
+            "scene_file": str(p.scene_file), "method": self.method, "params": p.to_dict(),
+            "defines": dict(p.raw), "seed": p.seed, "spp": p.spp, "batches": K, "gt_spp": p.gt_spp,
+            "image": image if isinstance(image, str) else (p.image if image is None else "array"),
+            "variant": self.variant, "versions": _versions(), "scene": self.plan.to_dict(),
+            "lens_mesh": self.scene.mesh_info,
+            "bands": {"all": self.all_bands.to_dict(), "selection": self.selection.to_dict(), "per_band": per_band},
+            "lit_fraction": self.lit_fraction, "lit_pixels": int(len(self.lit_idx)),
+            "sensor": dataclasses.asdict(cfg), "isp": isp_info,
+            "saturated_fraction": sens.saturated_fraction,
+            "mc_rel_error": rel_total if np.isfinite(rel_total) else None,
+            "mc_error_method": f"RMS over lit pixels of the standard error of the mean of {K} independent batches, "
+                               f"of the band-width-weighted irradiance, relative to its mean",
+            "times_s": {"session_load": self.load_time_s, "lit_pass": self.lit_time_s, "render": render_time,
+                        "gt": gt_time, "total": total_time},
+            "preview_scale": scale, "out_dir": str(out),
+            "files": {k: str(v) for k, v in files.items()} | {"capture.json": str(out / "capture.json")},
+        }
+        io.write_json(out / "capture.json", record)
+        return record
