@@ -11,12 +11,13 @@ Model, per sample (the scene file is recorded but not read):
 1. Display: code values -> linear relative radiance with the sRGB EOTF (IEC 61966-2-1); the
    displayed image fills the film at the nominal pose. The display plane's footprint of one film
    pixel is ``display_width_mm / width`` (default 597.8 mm: 3240 px at 0.1845 mm, DESIGN.md).
-2. Pose: a similarity transform. Display shift ``(dx, dy)`` mm moves the image by
-   ``d/footprint * m`` film pixels; rotation about the optical axis; a distance change ``dd``
-   scales the image by the thin-lens magnification ratio ``m = (d0 - f) / (d0 + dd - f)``.
-   Ground truth ``gt_rgb`` = the display radiance resampled onto the film grid (bilinear, after a
-   Gaussian pre-filter of sigma ``(k - 1)/2`` source px per film px ``k`` against aliasing);
-   outside the display: 0 (black panel).
+2. Pose: the display plane is shifted by ``(dx, dy, dd)`` mm, rolled about the optical axis and
+   yawed about +y; each film pixel's chief ray (through the lens centre, film fixed at the nominal
+   focus) is intersected with it exactly, so a shift of one footprint moves the image by one pixel
+   and a distance change scales it by ``d0 / (d0 + dd)`` (defocus from ``dd`` is not modelled).
+   Ground truth ``gt_rgb`` = the display radiance resampled there (bilinear, after a Gaussian
+   pre-filter of sigma ``(k - 1)/2`` for ``k`` source px per film px, against aliasing); outside
+   the display: 0 (black panel).
 3. Lens: ``capture = gt * Gaussian(psf_sigma_px)`` per channel (energy-preserving, reflect edges).
 4. Sensor (RGGB): a display white pixel collects ``white_fraction * full_well_e`` electrons at
    ``exposure_ref_s``; electrons scale with ``exposure_s``. Shot noise Poisson, read noise
@@ -46,12 +47,9 @@ __all__ = ["AnalyticRenderer", "ANALYTIC_DEFAULTS", "srgb_decode", "srgb_encode"
 
 #: Scene defines understood by the analytic renderer (strings in configs; parsed to float).
 ANALYTIC_DEFAULTS = {
-    "width": 48.0,
-    "height": 32.0,
     "psf_sigma_px": 1.0,
     "display_width_mm": 3240 * 0.1845,
     "object_distance_mm": 1200.0,
-    "focal_length_mm": 43.5,
     "full_well_e": 50000.0,
     "read_noise_e": 3.0,
     "white_fraction": 0.5,
@@ -61,7 +59,8 @@ ANALYTIC_DEFAULTS = {
 }
 # Defines that select things for other renderers and carry no meaning here.
 _IGNORED_DEFINES = {"lens", "spp", "bands", "method"}
-_OVERRIDES = {"exposure_s", "iso", "noise", "display_shift_mm", "display_rotation_deg", "display_distance_offset_mm"}
+_OVERRIDES = {"exposure_s", "iso", "noise", "display_shift_mm", "display_rotation_deg", "display_yaw_deg",
+              "display_distance_offset_mm"}
 
 
 def srgb_decode(v: np.ndarray) -> np.ndarray:
@@ -77,7 +76,11 @@ def srgb_encode(x: np.ndarray) -> np.ndarray:
 
 
 class AnalyticRenderer:
-    """Closed-form capture renderer (see the module docstring). ``defines``: see :data:`ANALYTIC_DEFAULTS`."""
+    """Closed-form capture renderer (see the module docstring).
+
+    ``defines``: ``resolution`` (``"WxH"`` film pixels, default ``48x32``) and the numbers of
+    :data:`ANALYTIC_DEFAULTS`; ``lens``, ``spp``, ``bands`` and ``method`` are accepted and ignored.
+    """
 
     method = "analytic"
 
@@ -85,8 +88,13 @@ class AnalyticRenderer:
         self.scene = str(scene)
         self.defines = dict(defines or {})
         p = dict(ANALYTIC_DEFAULTS)
+        res = str(self.defines.get("resolution", "48x32"))
+        try:
+            self.width, self.height = (int(x) for x in res.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"analytic renderer: define resolution={res!r}; expected WIDTHxHEIGHT, e.g. 48x32") from None
         for k, v in self.defines.items():
-            if k in _IGNORED_DEFINES:
+            if k in _IGNORED_DEFINES or k == "resolution":
                 continue
             if k not in ANALYTIC_DEFAULTS:
                 raise ValueError(f"analytic renderer: unknown define {k!r}; valid: {sorted(ANALYTIC_DEFAULTS)}")
@@ -94,16 +102,19 @@ class AnalyticRenderer:
                 p[k] = float(v)
             except ValueError:
                 raise ValueError(f"analytic renderer: define {k}={v!r} is not a number") from None
-        self.width, self.height = int(p["width"]), int(p["height"])
         if self.width < 2 or self.height < 2:
             raise ValueError(f"analytic renderer: film {self.width}x{self.height} px; expected at least 2x2")
-        if p["object_distance_mm"] <= p["focal_length_mm"]:
-            raise ValueError("analytic renderer: object_distance_mm must exceed focal_length_mm for a real image")
+        if not p["object_distance_mm"] > 0:
+            raise ValueError(f"analytic renderer: object_distance_mm = {p['object_distance_mm']}; expected > 0")
         self.p = p
 
     # -- stages -------------------------------------------------------------------------------
     def ground_truth(self, image: np.ndarray, overrides: dict) -> np.ndarray:
-        """Display radiance (display white = 1) resampled onto the film grid, ``(H, W, 3)`` float64."""
+        """Display radiance (display white = 1) seen through the ideal lens on the film grid, ``(H, W, 3)`` float64.
+
+        Exact projective mapping through the lens centre (chief rays): film pixel -> ray -> the posed
+        display plane -> source pixel; bilinear interpolation, 0 outside the image.
+        """
         from scipy import ndimage
 
         img = np.asarray(image)
@@ -114,19 +125,29 @@ class AnalyticRenderer:
         k = max(ws / W, hs / H)                      # source px per film px (the image fits the film)
         if k > 1.0:
             lin = ndimage.gaussian_filter(lin, sigma=((k - 1) / 2, (k - 1) / 2, 0), mode="nearest")
-        d0, f = p["object_distance_mm"], p["focal_length_mm"]
-        m = (d0 - f) / (d0 + float(overrides.get("display_distance_offset_mm", 0.0)) - f)
-        footprint_mm = p["display_width_mm"] / W
-        dx, dy = (float(s) / footprint_mm * m for s in overrides.get("display_shift_mm", (0.0, 0.0)))
-        th = math.radians(float(overrides.get("display_rotation_deg", 0.0)))
+        d0 = p["object_distance_mm"]
+        footprint_mm = p["display_width_mm"] / W     # display mm per film px at the nominal pose
+        src_pitch_mm = footprint_mm / k              # display mm per source px
+        sx, sy = (float(v) for v in overrides.get("display_shift_mm", (0.0, 0.0)))
+        centre = np.array([sx, sy, d0 + float(overrides.get("display_distance_offset_mm", 0.0))])
+        roll = math.radians(float(overrides.get("display_rotation_deg", 0.0)))
+        yaw = math.radians(float(overrides.get("display_yaw_deg", 0.0)))
+        # display axes: roll about the optical axis, then yaw about +y
+        cy, sy_ = math.cos(yaw), math.sin(yaw)
+        ry = np.array([[cy, 0.0, sy_], [0.0, 1.0, 0.0], [-sy_, 0.0, cy]])
+        cr, sr = math.cos(roll), math.sin(roll)
+        rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+        axes = ry @ rz
+        e1, e2, normal = axes[:, 0], axes[:, 1], axes[:, 2]
         yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
-        # film pixel centre -> display (source) pixel coordinates: inverse of scale m, rotate th, shift.
-        px = (xx + 0.5 - W / 2 - dx) / m
-        py = (yy + 0.5 - H / 2 - dy) / m
-        c, s = math.cos(th), math.sin(th)
-        sx = (c * px + s * py) * k + ws / 2 - 0.5
-        sy = (-s * px + c * py) * k + hs / 2 - 0.5
-        return np.stack([ndimage.map_coordinates(lin[..., ch], [sy, sx], order=1, mode="constant", cval=0.0)
+        rays = np.stack([(xx + 0.5 - W / 2) * footprint_mm, (yy + 0.5 - H / 2) * footprint_mm,
+                         np.full_like(xx, d0)], axis=-1)          # point on the nominal display plane
+        t = (centre @ normal) / (rays @ normal)
+        local = rays * t[..., None] - centre
+        # rounded to 1e-9 px so that round-off never pushes an edge pixel outside the image
+        u = np.round((local @ e1) / src_pitch_mm + ws / 2 - 0.5, 9)
+        v = np.round((local @ e2) / src_pitch_mm + hs / 2 - 0.5, 9)
+        return np.stack([ndimage.map_coordinates(lin[..., ch], [v, u], order=1, mode="constant", cval=0.0)
                          for ch in range(3)], axis=-1)
 
     def lens(self, gt: np.ndarray) -> np.ndarray:

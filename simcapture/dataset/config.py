@@ -16,7 +16,7 @@ Example (``configs/dataset/tiny.toml`` is a complete one)::
     scenes = ["scenes/lcd.xml"]
     lenses = ["peng2019_3mm_folded"]
     spp = 16
-    bands = 0                   # 0: the scene's default band set
+    bands = ""                  # "": the scene's default; a simcapture.spectral band set or "START:STOP:COUNT"
     film_width_px = 48
     film_height_px = 32
     defines = {}                # any further scene defines (strings), passed to every session
@@ -28,7 +28,8 @@ Example (``configs/dataset/tiny.toml`` is a complete one)::
 
     [variations]                # each sample draws its own values from an RNG keyed by (job.seed, sample id)
     shift_mm = 2.0              # display translation, uniform in [-shift_mm, shift_mm] along x and y
-    rotation_deg = 0.5          # display rotation about the optical axis, uniform in [-r, r]
+    rotation_deg = 0.0          # display roll about the optical axis, uniform in [-r, r] (analytic only)
+    yaw_deg = 0.5               # display rotation about +y, uniform in [-r, r]
     distance_mm = 0.0           # object distance change, uniform in [-d, d]
     exposure_stops = 0.5        # exposure_s * 2**u, u uniform in [-stops, stops]
     iso_choices = []            # empty: sensor.iso; else one is drawn uniformly
@@ -115,7 +116,7 @@ class RenderConfig:
     scenes: tuple[str, ...] = ("scenes/lcd.xml",)
     lenses: tuple[str, ...] = ("peng2019_3mm_folded",)
     spp: int = 16
-    bands: int = 0
+    bands: str = ""
     film_width_px: int = 48
     film_height_px: int = 32
     defines: dict[str, str] = field(default_factory=dict)
@@ -130,8 +131,6 @@ class RenderConfig:
         for name in ("spp", "film_width_px", "film_height_px"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"render.{name}: got {getattr(self, name)}, expected an integer >= 1")
-        if self.bands < 0:
-            raise ConfigError(f"render.bands: got {self.bands}, expected 0 (scene default) or a band count >= 1")
         for k, v in self.defines.items():
             if not isinstance(v, (str, int, float, bool)):
                 raise ConfigError(f"render.defines.{k}: got {v!r}, expected a string or number")
@@ -154,13 +153,14 @@ class SensorConfig:
 class VariationsConfig:
     shift_mm: float = 0.0
     rotation_deg: float = 0.0
+    yaw_deg: float = 0.0
     distance_mm: float = 0.0
     exposure_stops: float = 0.0
     iso_choices: tuple[float, ...] = ()
     crop_scale: tuple[float, float] = (1.0, 1.0)
 
     def validate(self) -> None:
-        for name in ("shift_mm", "rotation_deg", "distance_mm", "exposure_stops"):
+        for name in ("shift_mm", "rotation_deg", "yaw_deg", "distance_mm", "exposure_stops"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"variations.{name}: got {getattr(self, name)}, expected a half-range >= 0")
         if any(not iso > 0 for iso in self.iso_choices):

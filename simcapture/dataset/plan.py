@@ -80,8 +80,9 @@ def draw_variations(cfg: DatasetConfig, sample_id: str) -> tuple[dict, dict, int
     Returns
     -------
     overrides : dict
-        ``exposure_s``, ``iso``, ``noise``, ``display_shift_mm`` [x, y], ``display_rotation_deg``,
-        ``display_distance_offset_mm`` (passed to the renderer's ``capture``).
+        ``exposure_s``, ``iso``, ``noise``, ``display_shift_mm`` [x, y], ``display_rotation_deg``
+        (roll about the optical axis), ``display_yaw_deg`` (about +y), ``display_distance_offset_mm``
+        (passed to the renderer's ``capture``; see :mod:`simcapture.dataset.renderers` for the mapping).
     crop : dict
         ``{"scale", "u", "v"}``: see :func:`simcapture.dataset.sources.crop_box`.
     seed : int
@@ -89,7 +90,7 @@ def draw_variations(cfg: DatasetConfig, sample_id: str) -> tuple[dict, dict, int
     """
     v, s = cfg.variations, cfg.sensor
     rng = sample_rng(cfg.job.seed, sample_id)
-    d = rng.uniform(-1.0, 1.0, size=5)          # shift x, shift y, rotation, distance, exposure stops
+    d = rng.uniform(-1.0, 1.0, size=6)          # shift x, shift y, roll, distance, exposure stops, yaw
     iso_u = rng.uniform()
     crop_u = rng.uniform(size=3)                 # scale, u, v
     seed = int(rng.integers(0, 2**31 - 1))
@@ -100,6 +101,7 @@ def draw_variations(cfg: DatasetConfig, sample_id: str) -> tuple[dict, dict, int
         "noise": bool(s.noise),
         "display_shift_mm": [float(v.shift_mm * d[0]), float(v.shift_mm * d[1])],
         "display_rotation_deg": float(v.rotation_deg * d[2]),
+        "display_yaw_deg": float(v.yaw_deg * d[5]),
         "display_distance_offset_mm": float(v.distance_mm * d[3]),
     }
     lo, hi = v.crop_scale
@@ -118,10 +120,9 @@ def plan_samples(cfg: DatasetConfig, sources: list[SourceFile], scene_hashes: di
     # Session-major order: a worker that gets consecutive samples keeps one session loaded.
     for scene in r.scenes:
         for lens in r.lenses:
-            defines = dict(defines_base, lens=lens, spp=str(r.spp), width=str(r.film_width_px),
-                           height=str(r.film_height_px))
+            defines = dict(defines_base, lens=lens, spp=str(r.spp), resolution=f"{r.film_width_px}x{r.film_height_px}")
             if r.bands:
-                defines["bands"] = str(r.bands)
+                defines["bands"] = r.bands
             for src in sources:
                 for rep in range(cfg.job.repeats):
                     sample_id = f"{index:06d}-{_slug(Path(src.path).stem)}"

@@ -15,8 +15,8 @@ from simcapture.dataset.manifest import Manifest, comparable_record, latest_reco
 from simcapture.dataset.renderers import CAPTURE_FILES
 
 
-def _renderer(**defines):
-    base = {"width": "32", "height": "24", "psf_sigma_px": "0"}
+def _renderer(resolution="32x24", **defines):
+    base = {"resolution": resolution, "psf_sigma_px": "0"}
     return AnalyticRenderer("scene.xml", {**base, **{k: str(v) for k, v in defines.items()}})
 
 
@@ -31,14 +31,31 @@ class TestAnalyticRenderer:
 
     def test_shift_moves_by_footprint(self):
         """A display shift of one film-pixel footprint times 1/m moves the image by one pixel."""
-        r = _renderer(display_width_mm=32.0, object_distance_mm=1000.0, focal_length_mm=50.0)
+        r = _renderer(display_width_mm=32.0, object_distance_mm=1000.0)
         img = np.zeros((24, 32, 3), np.uint8)
         img[10, 12] = 255
-        gt = r.ground_truth(img, {"display_shift_mm": [1.0, 0.0]})          # footprint 1 mm, m = 1
+        gt = r.ground_truth(img, {"display_shift_mm": [1.0, 0.0]})          # footprint 1 mm per film px
         assert np.unravel_index(gt[..., 0].argmax(), gt.shape[:2]) == (10, 13)
-        gt = r.ground_truth(img, {"display_distance_offset_mm": 950.0})     # m = 950/1900 = 0.5
-        total = gt[..., 0].sum()
-        assert total == pytest.approx(0.25, rel=0.05)                     # a point keeps its radiance, area x m^2
+        assert gt[10, 13, 0] == pytest.approx(1.0)
+        # 950 mm farther: chief-ray magnification 1000/1950 (film fixed); the block keeps its radiance
+        r = _renderer(resolution="320x240", display_width_mm=320.0, object_distance_mm=1000.0)
+        img = np.zeros((240, 320, 3), np.uint8)
+        img[40:200, 80:240] = 255
+        gt = r.ground_truth(img, {"display_distance_offset_mm": 950.0})[..., 0]
+        assert (gt[120] > 0.5).sum() == pytest.approx(160 * 1000 / 1950, abs=1.5)
+        assert (gt[:, 160] > 0.5).sum() == pytest.approx(160 * 1000 / 1950, abs=1.5)
+        assert gt.max() == pytest.approx(1.0)
+
+    def test_yaw_foreshortens(self):
+        """Yawing the display by 60 deg about +y halves the width of a central bar (cos 60), keeps its height."""
+        r = _renderer(resolution="200x100", display_width_mm=200.0, object_distance_mm=5000.0)
+        img = np.zeros((100, 200, 3), np.uint8)
+        img[30:70, 80:120] = 255
+        flat = r.ground_truth(img, {})[..., 1]
+        yawed = r.ground_truth(img, {"display_yaw_deg": 60.0})[..., 1]
+        assert flat[50].sum() == pytest.approx(40.0, abs=0.5)
+        assert yawed[50].sum() == pytest.approx(20.0, abs=0.5)
+        assert yawed[:, 100].sum() == pytest.approx(40.0, abs=0.8)
 
     def test_noise_free_isp_recovers_irradiance(self, tmp_path):
         """Sensor gain and ISP invert each other: noise-free capture = blurred ground truth (up to DN rounding)."""
@@ -63,7 +80,7 @@ class TestAnalyticRenderer:
 
     def test_shot_noise_is_poisson(self):
         """Flat field: raw variance in electrons = mean electrons + read noise^2."""
-        r = _renderer(width=128, height=128, read_noise_e=3.0)
+        r = _renderer(resolution="128x128", read_noise_e=3.0)
         irr = np.full((128, 128, 3), 0.2)
         raw, gain, e_white = r.sensor(irr, seed=5, overrides={"exposure_s": 1 / 30, "iso": 100})
         e = (raw - 512.0) / gain
