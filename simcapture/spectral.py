@@ -51,6 +51,7 @@ __all__ = [
     "SkippedBand",
     "BandSelection",
     "select_bands",
+    "band_model_error",
     "DEFAULT_SKIP_THRESHOLD",
     "PLANCK_H_J_S",
     "SPEED_OF_LIGHT_M_S",
@@ -430,3 +431,23 @@ def select_bands(emission_spectra, camera_sensitivity, bands: Bands = DEFAULT_BA
         skipped.append(SkippedBand(int(b), float(bands.center_nm[b]), r, why))
     kept = np.flatnonzero(keep)
     return BandSelection(bands.subset(kept), kept, tuple(skipped), rel, threshold)
+
+
+def band_model_error(emission_spectra, camera_sensitivity, bands: Bands, band_qe) -> np.ndarray:
+    """Error of the band model's camera signal, per emitter channel c and camera channel k, ``(C, K)``.
+
+    The band model (what the renderer + sensor compute) gives electrons
+    ``A[c, k] = Σ_b L̄_{b,c} · w_b · λ_b/(hc) · band_qe[b, k]``; the continuous truth over the same range is
+    ``W[c, k] = Σ_b ∫_b L_c S_k λ/(hc) dλ`` (:func:`band_weights`). Returned: ``(A − W) / Σ_c W[c, k]``, the
+    error as a fraction of the full white's signal in channel k (so tiny cross-terms do not blow up).
+    """
+    em = as_spectral_table(emission_spectra)
+    W = band_weights(em, camera_sensitivity, bands).sum(axis=0)  # (C, K)
+    q = np.asarray(band_qe, dtype=np.float64)
+    if q.shape != (len(bands), W.shape[1]):
+        raise ValueError(f"band_model_error: band_qe must have shape ({len(bands)}, {W.shape[1]}), got {q.shape}")
+    photons = band_average(em, bands) * (bands.width_nm * bands.center_nm * 1e-9
+                                         / (PLANCK_H_J_S * SPEED_OF_LIGHT_M_S))[:, None]
+    A = np.einsum("bc,bk->ck", photons, q)
+    white = W.sum(axis=0)
+    return (A - W) / np.where(white > 0, white, 1.0)[None, :]

@@ -17,8 +17,9 @@ from .noise import dark_current_noise, dsnu_map, prnu_map, quantise, read_noise,
 from .sensitivities import (CAMERA_SENSITIVITIES, DEFAULT_CAMERA_SENSITIVITY, DEFAULT_PEAK_QE, CameraSensitivity,
                             band_qe, get_camera_sensitivity)
 from .sensor import (DATA_SENSORS, SENSOR_PRESETS, NoiseSwitches, SensorConfig, SensorOutput, band_electrons,
-                     compute_raw, compute_raw_from_electrons, expected_electrons, expected_raw,
-                     expected_raw_from_electrons, get_sensor, photons_per_pixel, sensor_band_qe)
+                     compute_raw, compute_raw_from_electrons, display_band_qe, expected_electrons, expected_raw,
+                     expected_raw_from_electrons, get_sensor, photons_per_pixel, select_display_bands,
+                     sensor_band_qe)
 
 __all__ = [
     "BAYER_PATTERNS", "cfa_index", "cfa_masks", "channel_means", "mosaic", "pattern_at",
@@ -26,6 +27,6 @@ __all__ = [
     "CAMERA_SENSITIVITIES", "DEFAULT_CAMERA_SENSITIVITY", "DEFAULT_PEAK_QE", "CameraSensitivity", "band_qe",
     "get_camera_sensitivity",
     "DATA_SENSORS", "SENSOR_PRESETS", "NoiseSwitches", "SensorConfig", "SensorOutput", "band_electrons",
-    "compute_raw", "compute_raw_from_electrons", "expected_electrons", "expected_raw", "expected_raw_from_electrons",
-    "get_sensor", "photons_per_pixel", "sensor_band_qe",
+    "compute_raw", "compute_raw_from_electrons", "display_band_qe", "select_display_bands", "expected_electrons",
+    "expected_raw", "expected_raw_from_electrons", "get_sensor", "photons_per_pixel", "sensor_band_qe",
 ]

@@ -56,6 +56,8 @@ __all__ = [
     "expected_raw",
     "expected_raw_from_electrons",
     "sensor_band_qe",
+    "display_band_qe",
+    "select_display_bands",
 ]
 
 
@@ -280,8 +282,8 @@ def photons_per_pixel(irradiance_W_m2_nm, bands: Bands, pixel_pitch_um: float, e
     Examples
     --------
     >>> b = Bands.from_range(545, 565, count=1)
-    >>> float(photons_per_pixel(np.full((1, 1, 1), 1e-3), b, 5.97, 1 / 30)[0, 0, 0])  # doctest: +ELLIPSIS
-    6.61...e+04
+    >>> round(float(photons_per_pixel(np.full((1, 1, 1), 1e-3), b, 5.97, 1 / 30)[0, 0, 0]))
+    66386
     """
     E = _check_irradiance(irradiance_W_m2_nm, bands, "photons_per_pixel")
     if not (pixel_pitch_um > 0 and exposure_s > 0):
@@ -310,6 +312,35 @@ def sensor_band_qe(bands: Bands, config: SensorConfig) -> np.ndarray:
     return _cached_band_qe(bands, config.sensitivity, float(config.peak_qe))
 
 
+def display_band_qe(bands: Bands, lcd, config: SensorConfig) -> np.ndarray:
+    """Band QE ``(B, 3)`` photon-weighted by the display white's spectrum (use it for LCD captures).
+
+    With the spiky LCD primaries the plain band average errs by up to ~5 % of a channel's signal for
+    30-nm bands; weighted by the white it is exact for greys and within ~1 % for pure primaries
+    (:func:`simcapture.spectral.band_model_error`, tests/camera/test_sensitivities.py).
+    """
+    from simcapture.display import display_spectra
+
+    from .sensitivities import band_qe, get_camera_sensitivity
+
+    s = display_spectra(lcd)
+    return band_qe(bands, get_camera_sensitivity(config.sensitivity, peak_qe=config.peak_qe),
+                   weighting=(s.wavelength_nm, s.white))
+
+
+def select_display_bands(bands: Bands, lcd, config: SensorConfig, *, threshold: float | None = None):
+    """:func:`simcapture.spectral.select_bands` for this display's white and this sensor's QE."""
+    from simcapture.display import display_spectra
+    from simcapture.spectral import DEFAULT_SKIP_THRESHOLD, select_bands
+
+    from .sensitivities import get_camera_sensitivity
+
+    s = display_spectra(lcd)
+    cam = get_camera_sensitivity(config.sensitivity, peak_qe=config.peak_qe)
+    return select_bands((s.wavelength_nm, s.white), cam.table, bands,
+                        threshold=DEFAULT_SKIP_THRESHOLD if threshold is None else threshold)
+
+
 def band_electrons(irradiance_hw, band_center_nm: float, band_width_nm: float, qe_rgb, config: SensorConfig,
                    *, origin_px: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Mean photo-electrons ``(H, W)`` of ONE band: for a renderer that accumulates band by band.
@@ -325,14 +356,18 @@ def band_electrons(irradiance_hw, band_center_nm: float, band_width_nm: float, q
     qe = np.asarray(qe_rgb, dtype=np.float64)
     if qe.shape != (3,):
         raise ValueError(f"band_electrons: qe_rgb must have shape (3,), got {qe.shape}")
-    idx = _cfa_index(E.shape, config.cfa_pattern, origin_px)
-    return E * (k * qe[idx])
+    tile = _cfa_tile(config.cfa_pattern, origin_px)
+    out = np.empty(E.shape, np.float64)
+    for dr in range(2):  # the four CFA sub-lattices as strided views: no per-pixel index arrays
+        for dc in range(2):
+            np.multiply(E[dr::2, dc::2], k * qe[tile[dr, dc]], out=out[dr::2, dc::2])
+    return out
 
 
-def _cfa_index(shape, pattern, origin_px):
+def _cfa_tile(pattern, origin_px) -> np.ndarray:
+    """2x2 channel indices of the array's top-left tile, for an array starting at ``origin_px`` on the sensor."""
     r0, c0 = int(origin_px[0]), int(origin_px[1])
-    h, w = shape
-    return cfa_index((h + 2, w + 2), pattern)[r0 % 2: r0 % 2 + h, c0 % 2: c0 % 2 + w]
+    return cfa_index((4, 4), pattern)[r0 % 2: r0 % 2 + 2, c0 % 2: c0 % 2 + 2]
 
 
 def expected_electrons(irradiance_W_m2_nm, bands: Bands, config: SensorConfig, *, qe=None,
@@ -347,10 +382,14 @@ def expected_electrons(irradiance_W_m2_nm, bands: Bands, config: SensorConfig, *
     if q.shape != (len(bands), 3):
         raise ValueError(f"expected_electrons: qe must have shape ({len(bands)}, 3), got {q.shape}")
     k = _photons_per_W_m2_nm(bands, config.pixel_pitch_um, config.exposure_s)
-    idx = _cfa_index(E.shape[1:], config.cfa_pattern, origin_px)
+    tile = _cfa_tile(config.cfa_pattern, origin_px)
     out = np.zeros(E.shape[1:], np.float64)
-    for b in range(len(bands)):  # band by band keeps temporaries at (H, W)
-        out += E[b] * (k[b] * q[b][idx])
+    for dr in range(2):  # per CFA sub-lattice (strided view), band by band: temporaries stay at (H/2, W/2)
+        for dc in range(2):
+            f = k * q[:, tile[dr, dc]]  # (B,) electrons per (W/m²/nm) for this colour
+            view = out[dr::2, dc::2]
+            for b in range(len(bands)):
+                view += f[b] * E[b, dr::2, dc::2]
     return out
 
 

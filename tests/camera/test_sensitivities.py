@@ -58,3 +58,25 @@ def test_user_csv(tmp_path):
     s = get_camera_sensitivity(str(p), peak_qe=0.4)
     assert s.qe.max() == pytest.approx(0.4)
     np.testing.assert_allclose(s.qe[:, 2], [0.2, 0, 0])  # relative channel heights of the file kept
+
+
+@pytest.mark.parametrize("bands_name, max_weighted, min_plain", [("visible_30nm", 0.012, 0.03),
+                                                                 ("visible_10nm", 0.002, 0.003)])
+def test_band_model_error_per_primary(bands_name, max_weighted, min_plain):
+    """Camera signal of each LCD primary in the band model vs the continuous integral.
+
+    Display-white-weighted band QE: exact for the white, within ~1 % (30 nm) / 0.1 % (10 nm) of the white's
+    channel signal for pure primaries. The plain band average errs several times more.
+    """
+    from simcapture.camera import display_band_qe, get_sensor, sensor_band_qe
+    from simcapture.display import display_spectra, get_lcd
+    from simcapture.spectral import band_model_error
+
+    lcd, cfg, b = get_lcd(), get_sensor(), get_bands(bands_name)
+    s = display_spectra(lcd)
+    cam = get_camera_sensitivity()
+    err_w = band_model_error((s.wavelength_nm, s.primaries), cam.table, b, display_band_qe(b, lcd, cfg))
+    err_p = band_model_error((s.wavelength_nm, s.primaries), cam.table, b, sensor_band_qe(b, cfg))
+    assert np.abs(err_w).max() < max_weighted
+    np.testing.assert_allclose(err_w.sum(axis=0), 0.0, atol=1e-9)  # the white itself is exact
+    assert np.abs(err_p).max() > min_plain

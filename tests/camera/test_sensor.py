@@ -19,7 +19,7 @@ def test_photons_by_hand():
     energy_J = 1e-3 * 20 * (5.97e-6) ** 2 / 30
     assert n.shape == (1, 2, 3)
     np.testing.assert_allclose(n, energy_J / (H_PLANCK * C_LIGHT / 555e-9), rtol=1e-12)
-    assert n[0, 0, 0] == pytest.approx(66_392, rel=1e-3)  # the number itself, worked out on paper
+    assert n[0, 0, 0] == pytest.approx(66_386, rel=1e-4)  # the number itself, worked out on paper
 
 
 def test_electrons_use_cfa_qe_and_band_accumulation():
