@@ -1,0 +1,422 @@
+"""Tessellation of a lens into closed, watertight triangle meshes with analytic vertex normals.
+
+Each solid element (two surfaces with a medium other than air between them) becomes one closed
+shell: front surface, back surface and the cylindrical rim at their common semi-aperture; folded
+(Fresnel) surfaces add their risers and valley fillets as real geometry. Units mm, the lens' first
+vertex at z = 0, float64 here (float32 only in ``to_mitsuba``).
+
+Sampling (a tolerance ``sag_tolerance_mm``, default 1e-4 mm = 0.1 um, split half/half):
+
+* **Rings** (radial). Every surface profile is a chain of pieces (one smooth piece for an
+  asphere; zone profiles, risers and fillets for a folded surface). On a smooth piece the chord
+  error of a linear interpolant is ``|h''| dr^2 / 8``: rings are placed by equidistributing
+  ``sqrt(|h''|)`` (``dr`` small where the curvature is high) so that each segment errs by at most
+  ``tol/2``. Riser lines need their two end rings; fillet arcs get an angular step
+  ``2 acos(1 - tol/(2 rho))``.
+* **Segments** (azimuthal). A chord over an angle ``2 pi/M`` at radius r cuts inside the circle by
+  ``r (1 - cos(pi/M))``; the sag error this causes is that times ``|h'|`` on the optical zones (and
+  the full radial cut on risers, fillets and the rim). Each ring gets the smallest ``M = 8 * 2^k``
+  that keeps this under ``tol/2``; rings whose M doubles are stitched with 3 triangles per coarse
+  segment (no T-junctions), so the mesh stays conforming.
+* **Sharp edges** (crests where a riser meets the next zone, the rim) are duplicated rings: same
+  positions, each side with its own analytic normal -- the interpolated shading normal does not
+  smear across a riser. Welding coincident positions gives a closed 2-manifold (every edge in
+  exactly two faces), which ``LensMesh.check_watertight`` verifies.
+
+The achieved error is *measured* (``max_sag_error_mm``): the vertical distance between triangle
+points (edge midpoints and centroids) and the analytic sag on the optical zones, and the distance to
+the profile curve (line / circle) on risers and fillets.
+
+Triangles are wound counter-clockwise seen from outside: geometric normals point out of the solid,
+the same way as the vertex normals (Mitsuba's dielectric refracts about the interpolated shading
+normal and takes its side from it).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .lens import Lens, Surface
+
+__all__ = ["LensMesh", "tessellate", "surface_rings", "Piece"]
+
+_BASE_SEGMENTS = 8
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One smooth piece of a surface profile, ``r_a <= r <= r_b``.
+
+    ``kind``: ``"smooth"`` (evaluate with the geometry's own formula ``index``), ``"line"`` or
+    ``"arc"`` (``center`` (r, h), ``radius``); ``sharp_start``: the profile has a corner at ``r_a``
+    (duplicate ring there).
+    """
+
+    kind: str
+    r_a: float
+    r_b: float
+    index: int = 0
+    sharp_start: bool = False
+    center: tuple[float, float] | None = None
+    radius: float | None = None
+
+
+def _pieces(surface: Surface) -> list[Piece]:
+    g = surface.geometry
+    if hasattr(g, "pieces"):
+        return g.pieces()
+    return [Piece("smooth", 0.0, surface.semi_aperture_mm)]
+
+
+def _piece_eval(surface: Surface, piece: Piece, r: np.ndarray):
+    g = surface.geometry
+    if hasattr(g, "piece_eval"):
+        return g.piece_eval(piece, r)
+    return g.eval(r)
+
+
+def _radii_for_piece(surface: Surface, pc: Piece, tol: float) -> np.ndarray:
+    if pc.r_b <= pc.r_a:
+        return np.array([pc.r_a])
+    if pc.kind == "line":
+        return np.array([pc.r_a, pc.r_b])
+    if pc.kind == "arc":
+        # angles of the end points on the circle, uniform angular steps
+        rc, hc = pc.center
+        rho = pc.radius
+        dth = 2.0 * np.arccos(max(-1.0, 1.0 - tol / rho))
+        a0 = np.arcsin(np.clip((pc.r_a - rc) / rho, -1, 1))
+        a1 = np.arcsin(np.clip((pc.r_b - rc) / rho, -1, 1))
+        n = max(1, int(np.ceil(abs(a1 - a0) / dth)))
+        r = rc + rho * np.sin(np.linspace(a0, a1, n + 1))
+        r[0], r[-1] = pc.r_a, pc.r_b
+        return r
+    # smooth: equidistribute sqrt(|h''|) so that |h''| dr^2 / 8 <= tol on each segment
+    rr = np.linspace(pc.r_a, pc.r_b, 4001)
+    h2 = np.abs(_piece_eval(surface, pc, rr)[2])
+    # use the local maximum over neighbours (safety against under-sampling curvature peaks)
+    h2 = np.maximum.reduce([h2, np.roll(h2, 1), np.roll(h2, -1)])
+    dens = np.sqrt(h2 / (8.0 * tol)) + 1e-12
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(rr))])
+    n = max(1, int(np.ceil(cum[-1])))
+    r = np.interp(np.linspace(0.0, cum[-1], n + 1), cum, rr)
+    r[0], r[-1] = pc.r_a, pc.r_b
+    return r
+
+
+@dataclass
+class _Ring:
+    r: float
+    z: float
+    nr: float  # normal (radial, z) components, oriented +z (analytic)
+    nz: float
+    steep: bool  # riser/fillet/rim ring: the full radial chord cut counts
+    slope: float
+
+
+def surface_rings(surface: Surface, tol: float) -> list[_Ring]:
+    """Rings of one surface from the axis to its semi-aperture (duplicates at sharp corners)."""
+    rings: list[_Ring] = []
+    for pc in _pieces(surface):
+        r = _radii_for_piece(surface, pc, tol)
+        h, h1, _ = _piece_eval(surface, pc, r)
+        g = 1.0 / np.sqrt(1.0 + h1 * h1)
+        steep = pc.kind != "smooth"
+        for j in range(len(r)):
+            ring = _Ring(float(r[j]), float(surface.z_vertex_mm + h[j]), float(-h1[j] * g[j]), float(g[j]), steep,
+                         float(h1[j]))
+            if rings and j == 0 and not pc.sharp_start and abs(rings[-1].r - ring.r) < 1e-15:
+                continue  # shared ring between tangent-continuous pieces
+            rings.append(ring)
+    return rings
+
+
+def _segments_needed(ring: _Ring, tol_az: float) -> int:
+    if ring.r <= 0:
+        return 1
+    lever = 1.0 if ring.steep else min(1.0, abs(ring.slope))
+    if lever * ring.r * 2 <= tol_az:
+        return _BASE_SEGMENTS
+    # r (1 - cos(pi/M)) * lever <= tol_az
+    m = np.pi / np.arccos(max(-1.0, 1.0 - tol_az / (lever * ring.r)))
+    return int(_BASE_SEGMENTS * 2 ** max(0, int(np.ceil(np.log2(max(m, 1.0) / _BASE_SEGMENTS)))))
+
+
+@dataclass
+class LensMesh:
+    """A closed triangle mesh of a lens (mm, float64).
+
+    Attributes
+    ----------
+    vertices : (V, 3)
+    faces : (F, 3) int64, counter-clockwise seen from outside
+    normals : (V, 3) analytic unit vertex normals pointing out of the solid
+    max_sag_error_mm
+        Measured maximum deviation from the analytic surfaces (see the module docstring).
+    sag_tolerance_mm
+        The requested tolerance.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    max_sag_error_mm: float
+    sag_tolerance_mm: float
+    rings_per_surface: list[int] = field(default_factory=list)
+    max_segments: int = 0
+    build_time_s: float = 0.0
+    lens_name: str = ""
+
+    @property
+    def n_triangles(self) -> int:
+        return int(len(self.faces))
+
+    @property
+    def n_vertices(self) -> int:
+        return int(len(self.vertices))
+
+    def summary(self) -> dict:
+        return {"triangles": self.n_triangles, "vertices": self.n_vertices,
+                "sag_tolerance_mm": self.sag_tolerance_mm, "max_sag_error_mm": self.max_sag_error_mm,
+                "rings_per_surface": list(self.rings_per_surface), "max_segments": self.max_segments,
+                "build_time_s": self.build_time_s}
+
+    # -- checks ------------------------------------------------------------------------------------
+    def welded_faces(self, decimals: int = 9) -> np.ndarray:
+        """Faces re-indexed onto unique positions (duplicated sharp-edge vertices merged)."""
+        key = np.round(self.vertices, decimals)
+        _, inv = np.unique(key, axis=0, return_inverse=True)
+        return inv.reshape(-1)[self.faces]
+
+    def check_watertight(self) -> dict:
+        """Edge statistics after welding: closed iff every undirected edge is in exactly two faces
+        and every directed edge appears once (consistent orientation)."""
+        f = self.welded_faces()
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        degenerate = int(np.sum((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])))
+        und = np.sort(e, axis=1)
+        _, counts = np.unique(und, axis=0, return_counts=True)
+        _, dcounts = np.unique(e, axis=0, return_counts=True)
+        return {"closed": bool(np.all(counts == 2) and degenerate == 0), "edges": int(len(counts)),
+                "boundary_edges": int(np.sum(counts == 1)), "nonmanifold_edges": int(np.sum(counts > 2)),
+                "oriented": bool(np.all(dcounts == 1)), "degenerate_faces": degenerate}
+
+    def face_normals(self) -> np.ndarray:
+        v = self.vertices
+        n = np.cross(v[self.faces[:, 1]] - v[self.faces[:, 0]], v[self.faces[:, 2]] - v[self.faces[:, 0]])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def signed_volume(self) -> float:
+        v = self.vertices[self.faces]
+        return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+    # -- export ------------------------------------------------------------------------------------
+    def write_ply(self, path) -> "object":
+        """Binary little-endian PLY (float32 x y z nx ny nz, int32 faces), written atomically."""
+        from simcapture.io import atomic_path
+
+        header = ("ply\nformat binary_little_endian 1.0\n"
+                  f"comment simcapture lens {self.lens_name} mm, max sag error {self.max_sag_error_mm:.3g} mm\n"
+                  f"element vertex {self.n_vertices}\nproperty float x\nproperty float y\nproperty float z\n"
+                  "property float nx\nproperty float ny\nproperty float nz\n"
+                  f"element face {self.n_triangles}\nproperty list uchar int vertex_indices\nend_header\n")
+        vert = np.hstack([self.vertices, self.normals]).astype("<f4")
+        faces = np.empty(self.n_triangles, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        faces["n"] = 3
+        faces["i"] = self.faces
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                fh.write(header.encode("ascii"))
+                fh.write(vert.tobytes())
+                fh.write(faces.tobytes())
+        return path
+
+    def to_mitsuba(self, name: str = "lens", bsdf=None, props=None):
+        """A ``mi.Mesh`` filled through ``mi.traverse`` (no file), keeping the analytic vertex normals.
+
+        A Mitsuba variant must be set. ``bsdf``: a loaded BSDF (e.g.
+        ``mi.load_dict({"type": "dielectric", "int_ior": 1.49, "ext_ior": 1.0})``) attached to the mesh.
+        Positions, normals and indices are converted to float32 / uint32 here.
+        """
+        import mitsuba as mi
+
+        if props is None:
+            props = mi.Properties()
+        if bsdf is not None:
+            props["bsdf"] = bsdf
+        mesh = mi.Mesh(name, self.n_vertices, self.n_triangles, props=props, has_vertex_normals=True)
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = mi.Float(np.ascontiguousarray(self.vertices, dtype=np.float32).ravel())
+        params["vertex_normals"] = mi.Float(np.ascontiguousarray(self.normals, dtype=np.float32).ravel())
+        params["faces"] = mi.UInt32(np.ascontiguousarray(self.faces, dtype=np.uint32).ravel())
+        params.update()
+        return mesh
+
+
+class _Builder:
+    def __init__(self):
+        self.v: list[np.ndarray] = []
+        self.n: list[np.ndarray] = []
+        self.f: list[np.ndarray] = []
+        self.count = 0
+
+    def ring(self, r, z, nr, nz, m, flip):
+        """Add a ring of ``m`` vertices (one if r == 0); normals (nr, nz) flipped if ``flip``."""
+        s = -1.0 if flip else 1.0
+        if r == 0.0:
+            m = 1
+        phi = 2 * np.pi * np.arange(m) / m
+        c, si = np.cos(phi), np.sin(phi)
+        self.v.append(np.column_stack([r * c, r * si, np.full(m, z)]))
+        self.n.append(np.column_stack([s * nr * c, s * nr * si, np.full(m, s * nz)]))
+        start = self.count
+        self.count += m
+        return start, m
+
+    def strip(self, inner, outer, flip):
+        """Triangles between ring ``inner`` (start, m) and ``outer``; counter-clockwise about +z unless flip."""
+        (a0, ma), (b0, mb) = inner, outer
+        tris = []
+        if ma == 1:
+            i = np.arange(mb)
+            tris = np.column_stack([np.full(mb, a0), b0 + i, b0 + (i + 1) % mb])
+        elif ma == mb:
+            i = np.arange(ma)
+            a, b = a0 + i, a0 + (i + 1) % ma
+            c, d = b0 + (i + 1) % mb, b0 + i
+            tris = np.vstack([np.column_stack([a, d, c]), np.column_stack([a, c, b])])
+        elif mb == 2 * ma:
+            i = np.arange(ma)
+            a, a1 = a0 + i, a0 + (i + 1) % ma
+            b, b1, b2 = b0 + 2 * i, b0 + 2 * i + 1, b0 + (2 * i + 2) % mb
+            tris = np.vstack([np.column_stack([a, b, b1]), np.column_stack([a, b1, a1]),
+                              np.column_stack([a1, b1, b2])])
+        else:
+            raise RuntimeError(f"ring segment counts {ma} -> {mb} cannot be stitched")
+        tris = np.asarray(tris, dtype=np.int64)
+        if flip:
+            tris = tris[:, ::-1]
+        self.f.append(tris)
+
+    def rim(self, front, back, flip):
+        (a0, m), (b0, mb) = front, back
+        assert m == mb
+        i = np.arange(m)
+        fa, fb = a0 + i, a0 + (i + 1) % m
+        ba, bb = b0 + i, b0 + (i + 1) % m
+        tris = np.vstack([np.column_stack([fa, fb, bb]), np.column_stack([fa, bb, ba])])
+        self.f.append(tris[:, ::-1] if flip else tris)
+
+
+def _measure_error(surface: Surface, rings: list[_Ring], ms: list[int]) -> float:
+    """Max deviation of triangle points from the analytic surface, for one surface."""
+    worst = 0.0
+    pieces = _pieces(surface)
+    for j in range(len(rings) - 1):
+        a, b = rings[j], rings[j + 1]
+        if b.r - a.r <= 0:
+            continue
+        m = max(ms[j], ms[j + 1])
+        phi = np.pi / m  # half the finest azimuthal step: worst chord midpoint
+        # points: radial midpoints on the chord at both rings' angular midpoints, centroids
+        t = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+        r_chord = np.concatenate([(a.r + (b.r - a.r) * t) * np.cos(phi),
+                                  (a.r + (b.r - a.r) * t)])
+        z_chord = np.concatenate([a.z + (b.z - a.z) * t, a.z + (b.z - a.z) * t])
+        rm = 0.5 * (a.r + b.r)
+        # which piece holds this ring interval
+        pc = next((p for p in pieces if p.r_a - 1e-12 <= rm <= p.r_b + 1e-12), pieces[-1])
+        if pc.kind == "smooth":
+            rr = np.clip(r_chord, pc.r_a, pc.r_b)
+            h = _piece_eval(surface, pc, rr)[0]
+            err = np.abs(z_chord - (surface.z_vertex_mm + h))
+        elif pc.kind == "line":
+            pa = np.array([pc.r_a, surface.z_vertex_mm + _piece_eval(surface, pc, np.array([pc.r_a]))[0][0]])
+            pb = np.array([pc.r_b, surface.z_vertex_mm + _piece_eval(surface, pc, np.array([pc.r_b]))[0][0]])
+            dvec = (pb - pa) / np.linalg.norm(pb - pa)
+            rel = np.column_stack([r_chord - pa[0], z_chord - pa[1]])
+            err = np.abs(rel[:, 0] * dvec[1] - rel[:, 1] * dvec[0])
+        else:
+            rc, hc = pc.center
+            err = np.abs(np.hypot(r_chord - rc, z_chord - (surface.z_vertex_mm + hc)) - pc.radius)
+        worst = max(worst, float(err.max()))
+    return worst
+
+
+def _assign_segments(rings: list[_Ring], tol_az: float, m_outer: int) -> list[int]:
+    """Segments per ring: each strip gets its outer requirement on both rings, counts never decrease
+    outward, duplicated (sharp-edge) rings share a count, neighbours differ by at most a factor 2."""
+    need = [_segments_needed(rg, tol_az) for rg in rings]
+    req = [max(need[k], need[k + 1]) if k + 1 < len(need) else need[k] for k in range(len(need))]
+    req = [max(req[k], req[k - 1]) if k > 0 else req[k] for k in range(len(req))]
+    ms = list(np.maximum.accumulate(req))
+    ms[-1] = max(ms[-1], m_outer)
+    for k in range(len(ms) - 1, 0, -1):
+        if rings[k - 1].r == rings[k].r or rings[k - 1].r <= 0:
+            ms[k - 1] = ms[k] if rings[k - 1].r > 0 else 1
+        elif 2 * ms[k - 1] < ms[k]:
+            ms[k - 1] = ms[k] // 2
+        ms[k - 1] = min(ms[k - 1], ms[k]) if rings[k - 1].r > 0 else 1
+    return [int(m) for m in ms]
+
+
+def tessellate(lens: Lens, sag_tolerance_mm: float = 1e-4) -> LensMesh:
+    """Closed mesh of every solid element of ``lens`` (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        For ideal/pinhole lenses (no geometry), a tolerance <= 0, or an element whose two surfaces have
+        different semi-apertures (the rim would not close).
+    """
+    t0 = time.perf_counter()
+    tol = float(sag_tolerance_mm)
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"sag_tolerance_mm must be > 0, got {sag_tolerance_mm!r}")
+    if lens.kind != "refractive":
+        raise ValueError(f"lens {lens.name!r} of kind {lens.kind!r} has no geometry to tessellate")
+    if not lens.elements():
+        raise ValueError(f"lens {lens.name!r} has no solid element (no non-air medium between two surfaces)")
+    bld = _Builder()
+    worst = 0.0
+    nrings = []
+    max_m = 0
+    for i, j in lens.elements():
+        front, back = lens.surfaces[i], lens.surfaces[j]
+        if abs(front.semi_aperture_mm - back.semi_aperture_mm) > 1e-12:
+            raise ValueError(f"lens {lens.name!r}: surfaces {front.name!r} and {back.name!r} have different "
+                             f"semi_aperture_mm ({front.semi_aperture_mm}, {back.semi_aperture_mm}): the rim "
+                             f"cylinder needs one radius")
+        rr = [surface_rings(front, 0.5 * tol), surface_rings(back, 0.5 * tol)]
+        r_rim = front.semi_aperture_mm
+        rim_m = _segments_needed(_Ring(r_rim, 0, 1, 0, True, 0), 0.5 * tol)
+        ms_all = [_assign_segments(rings, 0.5 * tol, rim_m) for rings in rr]
+        m_outer = max(ms_all[0][-1], ms_all[1][-1])
+        ms_all = [_assign_segments(rings, 0.5 * tol, m_outer) for rings in rr]
+        outer_rings = []
+        for side, (rings, ms, surf) in enumerate(zip(rr, ms_all, (front, back))):
+            flip = side == 0  # front surface: outward normal faces -z
+            prev = None
+            for k, rg in enumerate(rings):
+                cur = bld.ring(rg.r, rg.z, rg.nr, rg.nz, ms[k], flip)
+                if prev is not None and not (rg.r == rings[k - 1].r):
+                    bld.strip(prev, cur, flip)
+                prev = cur
+            outer_rings.append((rings[-1], prev))
+            worst = max(worst, _measure_error(surf, rings, ms))
+            nrings.append(len(rings))
+            max_m = max(max_m, max(ms))
+        # rim: duplicated edge rings with radial normals
+        (rf, _), (rb, _) = outer_rings
+        fr = bld.ring(rf.r, rf.z, 1.0, 0.0, m_outer, False)
+        br = bld.ring(rb.r, rb.z, 1.0, 0.0, m_outer, False)
+        bld.rim(fr, br, False)
+        worst = max(worst, r_rim * (1 - np.cos(np.pi / m_outer)))
+    v = np.vstack(bld.v)
+    n = np.vstack(bld.n)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    f = np.vstack(bld.f)
+    return LensMesh(v, f, n, float(worst), tol, nrings, int(max_m), time.perf_counter() - t0, lens.name)

@@ -1,0 +1,210 @@
+"""Lens presets: raw prescriptions (``DATA_LENSES``), a name -> factory registry (``LENSES``) and ``get_lens``.
+
+=========================  ======================================================================
+name                       what
+=========================  ======================================================================
+``peng2019_3mm``           Peng et al. 2019 Table 1, 3 mm design "B" (one aspheric surface), unfolded.
+                           Unfolded, the asphere reaches the flat side at r = 11.23 mm, so the clear
+                           aperture is cut to 20 mm (edge thickness 0.83 mm); stop 20 mm.
+``peng2019_3mm_folded``    the same, its asphere folded into a deep Fresnel surface, 23.5 mm aperture
+``peng2019_10mm``          Table 1, 10 mm design "A" (two aspheric surfaces), 23.5 mm aperture
+``peng2019_10mm_folded``   the same, both aspheres folded
+``ideal``                  aberration-free thin lens (``focal_length_mm``, ``aperture_mm``)
+``pinhole``                pinhole (``diameter_mm``; ``focal_length_mm`` = pinhole-film distance)
+``asphere_singlet``        conventional plano-convex N-BK7 asphere, 23.5 mm aperture, f = 44 mm
+``fresnel_100mm``          conventional diffractive Fresnel lens, f = 100 mm at 550 nm, 8 mm aperture
+``fresnel_2stack_50mm``    two ``fresnel_100mm`` stacked (f ~ 50 mm), 8 mm aperture
+=========================  ======================================================================
+
+Orientation of the Peng lenses (``orientation=``): ``"scene_asphere"`` (the default) turns the
+table around so that the strongly curved asphere faces the scene and the flat / weak side faces the
+sensor; ``"literal"`` reads Table 1 in the optical-design convention (its "front" surface meets the
+light first: the flat side of the 3 mm design faces the scene). Traced exactly, the literal order
+has large spherical aberration even in the central f/5.4 zone; turned around the lenses are sharp on
+axis in the central zone with a back focus near the ~44 mm the paper's calibration implies
+(``docs``: ../shared/DESIGN.md). So the table most likely lists the surfaces from the sensor side.
+
+Aperture stop (not published): a plane at ``stop_z_mm`` (default 0, at the lens' first vertex) of
+``stop_diameter_mm`` (default 23.5 mm, the clear aperture).
+
+Folding (Fresnel) parameters of the ``_folded`` presets, not published, chosen here:
+``zone_depth_mm = 0.2`` (constant zone depth: ~17 zones on the 3 mm design's asphere, leaving a
+>= 2.8 mm solid plate), ``draft_deg = 2`` (riser tilt for tool clearance) and
+``fillet_radius_mm = 0.016`` (the diamond tip's rounded valley, from the supplement). Override any
+of them: ``get_lens("peng2019_3mm_folded", zone_depth_mm=0.1)``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable
+
+from .lens import Lens, build_lens, flip_prescription, lens_from_dict
+
+__all__ = ["DATA_LENSES", "LENSES", "get_lens", "ORIENTATIONS", "DEFAULT_FOLD"]
+
+ORIENTATIONS = ("scene_asphere", "literal")
+
+#: default Fresnel folding of the ``_folded`` presets (see the module docstring)
+DEFAULT_FOLD = {"zone_depth_mm": 0.2, "draft_deg": 2.0, "fillet_radius_mm": 0.016}
+
+# Raw prescriptions in Table-1 (literal) order: each surface is followed by the medium after it.
+DATA_LENSES: dict[str, dict] = {
+    "peng2019_3mm": {
+        "reference": "Peng et al. 2019, supplement Table 1, 3 mm design (single surface, 'B')",
+        "surfaces": [
+            {"name": "front", "radius_mm": "inf", "conic": 0.0, "aspheric": [], "thickness_mm": 3.0,
+             "material": "PMMA"},
+            {"name": "back", "radius_mm": -21.399, "conic": 0.0,
+             "aspheric": [1.080e-5, -1.828e-8, 2.981e-10, -7.834e-13], "material": "air"},
+        ],
+        "aspheric_surfaces": ["back"],
+    },
+    "peng2019_10mm": {
+        "reference": "Peng et al. 2019, supplement Table 1, 10 mm design (dual surface, 'A')",
+        "surfaces": [
+            {"name": "front", "radius_mm": 226.656, "conic": 0.0, "aspheric": [1.492e-5, 1.139e-7, -5.886e-10, 0.0],
+             "thickness_mm": 10.0, "material": "PMMA"},
+            {"name": "back", "radius_mm": -23.164, "conic": 0.0,
+             "aspheric": [1.696e-5, 2.631e-8, 1.240e-10, -2.977e-13], "material": "air"},
+        ],
+        "aspheric_surfaces": ["front", "back"],
+    },
+    # Designed here (scipy least squares on the on-axis RMS spot at 587.56 nm, object at infinity,
+    # 23.5 mm pupil): plano-convex N-BK7, convex asphere toward the scene, R = f (n_d - 1).
+    "asphere_singlet": {
+        "reference": "conventional plano-convex asphere designed in simcapture (N-BK7, f = 44 mm, 23.5 mm)",
+        "surfaces": [
+            {"name": "front", "radius_mm": 22.7392, "conic": -0.710385, "aspheric": [1.46999e-6, 5.26965e-10],
+             "thickness_mm": 6.0, "material": "N-BK7"},
+            {"name": "back", "radius_mm": "inf", "conic": 0.0, "aspheric": [], "material": "air"},
+        ],
+    },
+}
+
+
+def _peng(key: str, *, folded: bool, orientation: str = "scene_asphere", semi_aperture_mm: float | None = None,
+          stop_z_mm: float = 0.0, stop_diameter_mm: float | None = None, material: str = "PMMA",
+          zone_depth_mm: float | None = None, n_zones: int | None = None, zone_width_mm: float | None = None,
+          draft_deg: float | None = None, fillet_radius_mm: float | None = None) -> Lens:
+    if orientation not in ORIENTATIONS:
+        raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+    data = DATA_LENSES[key]
+    if semi_aperture_mm is None:
+        semi_aperture_mm = 11.75 if (folded or key != "peng2019_3mm") else 10.0
+    surfaces = []
+    fold = None
+    if folded:
+        fold = dict(DEFAULT_FOLD)
+        if n_zones is not None or zone_width_mm is not None:
+            fold.pop("zone_depth_mm")
+        for k, v in (("zone_depth_mm", zone_depth_mm), ("n_zones", n_zones), ("zone_width_mm", zone_width_mm),
+                     ("draft_deg", draft_deg), ("fillet_radius_mm", fillet_radius_mm)):
+            if v is not None:
+                fold[k] = v
+    for s in data["surfaces"]:
+        s = dict(s, semi_aperture_mm=semi_aperture_mm)
+        if s["material"] == "PMMA":
+            s["material"] = material
+        if fold and s["name"] in data["aspheric_surfaces"]:
+            s["fresnel"] = dict(fold)
+        surfaces.append(s)
+    if orientation == "scene_asphere":
+        surfaces = flip_prescription(surfaces)
+    name = key + ("_folded" if folded else "")
+    desc = (f"{data['reference']}; orientation={orientation} "
+            f"({'asphere toward the scene' if orientation == 'scene_asphere' else 'Table-1 front surface toward the scene'})"
+            + (f"; folded {fold}" if fold else ""))
+    stop = {"z_mm": stop_z_mm, "diameter_mm": stop_diameter_mm if stop_diameter_mm is not None else 2 * semi_aperture_mm}
+    return build_lens(name, surfaces, stop=stop, orientation=orientation, description=desc)
+
+
+def peng2019_3mm(**kw) -> Lens:
+    """Peng 2019 3 mm design, unfolded; clear aperture 20 mm (the asphere meets the flat side at r = 11.23 mm).
+
+    Default ``orientation="scene_asphere"``: the asphere (R = +21.399 mm after turning) faces the scene.
+    """
+    return _peng("peng2019_3mm", folded=False, **kw)
+
+
+def peng2019_3mm_folded(**kw) -> Lens:
+    """Peng 2019 3 mm design with its asphere folded (zone depth 0.2 mm, draft 2 deg, 16 um fillets), 23.5 mm.
+
+    Default ``orientation="scene_asphere"``: the folded asphere faces the scene, the flat side the sensor.
+    """
+    return _peng("peng2019_3mm", folded=True, **kw)
+
+
+def peng2019_10mm(**kw) -> Lens:
+    """Peng 2019 10 mm design (two aspheres), unfolded, 23.5 mm. Default ``orientation="scene_asphere"``."""
+    return _peng("peng2019_10mm", folded=False, **kw)
+
+
+def peng2019_10mm_folded(**kw) -> Lens:
+    """Peng 2019 10 mm design, both aspheres folded (zone depth 0.2 mm). Default ``orientation="scene_asphere"``."""
+    return _peng("peng2019_10mm", folded=True, **kw)
+
+
+def ideal(focal_length_mm: float = 44.0, aperture_mm: float = 23.5, stop_z_mm: float = 0.0) -> Lens:
+    """Aberration-free thin lens at z = 0 of ``focal_length_mm`` with a stop of ``aperture_mm`` (ground truth)."""
+    return lens_from_dict({"name": "ideal", "kind": "ideal", "focal_length_mm": focal_length_mm,
+                           "stop": {"z_mm": stop_z_mm, "diameter_mm": aperture_mm},
+                           "description": f"ideal thin lens f = {focal_length_mm} mm, aperture {aperture_mm} mm"})
+
+
+def pinhole(diameter_mm: float = 0.2, focal_length_mm: float = 44.0) -> Lens:
+    """Pinhole of ``diameter_mm`` at z = 0; ``focal_length_mm`` is the nominal pinhole-film distance."""
+    return lens_from_dict({"name": "pinhole", "kind": "pinhole", "focal_length_mm": focal_length_mm,
+                           "stop": {"z_mm": 0.0, "diameter_mm": diameter_mm},
+                           "description": f"pinhole {diameter_mm} mm, film at {focal_length_mm} mm"})
+
+
+def asphere_singlet(stop_diameter_mm: float = 23.5, stop_z_mm: float = 0.0) -> Lens:
+    """Conventional plano-convex N-BK7 asphere (convex side toward the scene), f = 44 mm, 23.5 mm aperture.
+
+    R = 22.7392 mm = 44 (n_d - 1), K = -0.710385, A4 = 1.46999e-6, A6 = 5.26965e-10 (Nelder-Mead on the
+    on-axis RMS spot at infinity, 587.56 nm: 0.4 nm geometric), 6 mm centre thickness. Sharp on axis, strong off-axis aberration (as the supplement says of it).
+    """
+    surfaces = [dict(s, semi_aperture_mm=11.75) for s in DATA_LENSES["asphere_singlet"]["surfaces"]]
+    return build_lens("asphere_singlet", surfaces, stop={"z_mm": stop_z_mm, "diameter_mm": stop_diameter_mm},
+                      orientation="literal", description=DATA_LENSES["asphere_singlet"]["reference"])
+
+
+#: name -> factory (called with the overrides); ``get_lens`` builds on demand
+LENSES: dict[str, Callable[..., Lens]] = {
+    "peng2019_3mm": peng2019_3mm,
+    "peng2019_3mm_folded": peng2019_3mm_folded,
+    "peng2019_10mm": peng2019_10mm,
+    "peng2019_10mm_folded": peng2019_10mm_folded,
+    "ideal": ideal,
+    "pinhole": pinhole,
+    "asphere_singlet": asphere_singlet,
+}
+
+
+@functools.lru_cache(maxsize=64)
+def _cached(name: str, items: tuple) -> Lens:
+    return LENSES[name](**dict(items))
+
+
+def get_lens(name, **overrides) -> Lens:
+    """The preset ``name`` built with ``overrides`` (e.g. ``orientation="literal"``, ``zone_depth_mm=0.1``).
+
+    A :class:`Lens` passes through; a dict is read with :func:`lens_from_dict`.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name (listing the valid ones) or an override the preset does not take.
+    """
+    if isinstance(name, Lens):
+        return name
+    if isinstance(name, dict):
+        return lens_from_dict(name)
+    if name not in LENSES:
+        raise ValueError(f"unknown lens {name!r}; valid names: {', '.join(LENSES)} "
+                         f"(or pass a prescription dict / JSON file to lens_from_dict)")
+    try:
+        return _cached(name, tuple(sorted(overrides.items())))
+    except TypeError as exc:
+        raise ValueError(f"lens {name!r}: {exc}") from None

@@ -1,0 +1,311 @@
+"""Exact, vectorised sequential ray tracing through a lens (numpy float64).
+
+Outline of :func:`trace_rays`, for every surface in order:
+
+1. **Bracket.** The surface lies in the slab ``z_v + [h_min, h_max]`` over its clear aperture. The
+   ray parameters where the ray enters and leaves that slab bound every possible hit. ``F(t) =
+   z(t) - z_v - h(r(t))`` is negative before the surface and positive after it (the height function
+   is continued C1-linearly beyond the aperture, so F is finite everywhere). ``geometry.n_bracket``
+   samples of F along the bracket locate the *first* sign change (folded Fresnel surfaces use many
+   samples: a ray may cross a riser inside the slab).
+2. **Solve.** Safeguarded Newton on F inside that bracket: a Newton step that leaves the bracket,
+   or a non-increasing F, falls back to bisection; stops at |F| < 1e-12 mm.
+3. **Clip.** Hits beyond the clear semi-aperture are clipped (``clipped``), as are rays that cross
+   the aperture-stop plane outside the stop, rays travelling toward -z and rays that miss the slab.
+4. **Refract.** Vector Snell's law about the unit normal. Total internal reflection
+   (``sin^2 theta_t > 1``) is flagged in ``tir``; such rays get the reflected direction, weight 0
+   and stop (no NaN: every later value stays finite).
+5. **Weight.** Multiply by the unpolarised Fresnel power transmittance ``(T_s + T_p)/2``.
+
+Dead rays keep their last position and direction; ``weight`` is 0 for them.
+
+The ideal lens (``kind="ideal"``) is a thin plane at z = 0 that sends every ray of incoming
+direction ``d`` through the focal-plane point ``f (d_x/d_z, d_y/d_z, 1)``: it images every object
+plane perfectly (Gaussian thin-lens equation in tangent space) and is distortion-free. The pinhole
+only applies the stop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lens import Lens, Surface
+
+__all__ = ["TraceResult", "trace_rays", "refract", "fresnel_coefficients", "intersect_surface"]
+
+#: Newton tolerance on F (mm) and iteration cap
+_F_TOL_MM = 1e-12
+_MAX_ITER = 80
+
+
+@dataclass
+class TraceResult:
+    """Rays after the last surface of the lens.
+
+    Attributes
+    ----------
+    positions : (N, 3)
+        Last intersection point (mm) -- on the last surface for live rays.
+    directions : (N, 3)
+        Unit direction after the last surface.
+    weight : (N,)
+        Product of unpolarised Fresnel transmittances; 0 for dead rays.
+    alive, tir, clipped : (N,) bool
+        ``alive`` = neither ``tir`` nor ``clipped``.
+    stray : (N,) bool
+        The ray met a riser or a valley fillet of a folded surface (it is not refracted as designed:
+        the Fresnel lens' contrast-loss light). Always False for unfolded lenses.
+    optical_path_mm : (N,)
+        Optical path length sum(n * distance) from the origin to ``positions``.
+    n_out : float
+        Refractive index of the medium after the last surface.
+    """
+
+    positions: np.ndarray
+    directions: np.ndarray
+    weight: np.ndarray
+    alive: np.ndarray
+    tir: np.ndarray
+    clipped: np.ndarray
+    optical_path_mm: np.ndarray
+    n_out: float = 1.0
+    stray: np.ndarray | None = None
+
+    def at_z(self, z_mm: float) -> np.ndarray:
+        """(N, 2) x, y where each ray crosses the plane ``z = z_mm`` (dead rays: their last x, y)."""
+        t = (z_mm - self.positions[:, 2]) / np.where(self.alive, self.directions[:, 2], 1.0)
+        t = np.where(self.alive, t, 0.0)
+        return self.positions[:, :2] + self.directions[:, :2] * t[:, None]
+
+    def __len__(self) -> int:
+        return len(self.weight)
+
+
+def fresnel_coefficients(n1, n2, cos_i, cos_t):
+    """Fresnel power coefficients ``(R_s, R_p, T_s, T_p)`` from the amplitude coefficients.
+
+    ``T = (n2 cos_t)/(n1 cos_i) |t|^2`` is computed from the transmission amplitudes, independently
+    of ``R = |r|^2`` (so ``R + T = 1`` is a real check of energy conservation).
+    """
+    a = n1 * cos_i
+    b = n2 * cos_t
+    rs = (a - b) / (a + b)
+    rp = (n2 * cos_i - n1 * cos_t) / (n2 * cos_i + n1 * cos_t)
+    ts = 2 * a / (a + b)
+    tp = 2 * a / (n2 * cos_i + n1 * cos_t)
+    ratio = b / a
+    return rs * rs, rp * rp, ratio * ts * ts, ratio * tp * tp
+
+
+def refract(d: np.ndarray, n: np.ndarray, eta):
+    """Refract unit directions ``d`` (N,3) at unit normals ``n`` (N,3), ``eta = n1/n2``.
+
+    The normal may face either way. Returns ``(t, tir, cos_i, cos_t)``: TIR rays get the reflected
+    direction and ``cos_t = 0``.
+    """
+    cos_i = np.einsum("ij,ij->i", d, n)
+    sgn = np.where(cos_i < 0, -1.0, 1.0)
+    nn = n * sgn[:, None]  # normal on the transmitted side
+    cos_i = np.abs(cos_i)
+    sin2_t = eta * eta * np.maximum(0.0, 1.0 - cos_i * cos_i)
+    tir = sin2_t > 1.0
+    cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin2_t))
+    t = eta * d + (cos_t - eta * cos_i)[:, None] * nn
+    reflected = d - 2.0 * cos_i[:, None] * nn
+    t = np.where(tir[:, None], reflected, t)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    return t, tir, cos_i, np.where(tir, 0.0, cos_t)
+
+
+def _slab(surface: Surface) -> tuple[float, float]:
+    cache = surface.__dict__.setdefault("_slab_cache", {})
+    if "v" not in cache:
+        lo, hi = surface.geometry.sag_range(surface.semi_aperture_mm)
+        pad = 1e-9 + 1e-9 * max(abs(lo), abs(hi))
+        cache["v"] = (lo - pad, hi + pad)
+    return cache["v"]
+
+
+def intersect_surface(surface: Surface, p: np.ndarray, d: np.ndarray):
+    """First intersection of rays ``p + t d`` (t >= 0) with ``surface``.
+
+    Returns ``(t, hit, slope)``: ``hit`` False where the ray cannot reach the surface's slab or
+    finds no sign change; ``slope`` is dh/dr at the hit radius.
+    """
+    geom = surface.geometry
+    zv = surface.z_vertex_mm
+    rl = surface.semi_aperture_mm
+    lo, hi = _slab(surface)
+    dz = d[:, 2]
+    fwd = dz > 1e-15
+    dzs = np.where(fwd, dz, 1.0)
+    ta = np.maximum((zv + lo - p[:, 2]) / dzs, 0.0)
+    tb = np.maximum((zv + hi - p[:, 2]) / dzs, 0.0)
+
+    def F(t):
+        x = p[:, 0] + t * d[:, 0]
+        y = p[:, 1] + t * d[:, 1]
+        r = np.hypot(x, y)
+        h, h1, _ = geom.eval_ext(r, rl)
+        f = p[:, 2] + t * dz - zv - h
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rdot = np.where(r > 0, (x * d[:, 0] + y * d[:, 1]) / np.where(r > 0, r, 1.0), 0.0)
+        return f, dz - h1 * rdot, h1
+
+    k = max(2, int(geom.n_bracket))
+    # locate the first sign change of F on k samples across the slab
+    t_lo = ta.copy()
+    f_lo = F(ta)[0]
+    t_hi = np.full_like(ta, np.nan)
+    f_hi = np.zeros_like(ta)
+    found = np.zeros(len(ta), dtype=bool)
+    started_past = f_lo > 0  # already behind the surface at the slab entry: no hit
+    prev_t, prev_f = ta, f_lo
+    for j in range(1, k):
+        tj = ta + (tb - ta) * (j / (k - 1))
+        fj = F(tj)[0]
+        new = ~found & (fj > 0) & (prev_f <= 0)
+        t_lo = np.where(new, prev_t, t_lo)
+        f_lo = np.where(new, prev_f, f_lo)
+        t_hi = np.where(new, tj, t_hi)
+        f_hi = np.where(new, fj, f_hi)
+        found |= new
+        prev_t, prev_f = tj, fj
+    found &= fwd & ~started_past
+    f_lo = np.where(found, f_lo, -1.0)
+    f_hi = np.where(found, f_hi, 1.0)
+    t_hi = np.where(found, t_hi, t_lo + 1.0)
+    # start: regula falsi inside the bracket
+    t = t_lo - f_lo * (t_hi - t_lo) / (f_hi - f_lo)
+    active = found.copy()
+    for _ in range(_MAX_ITER):
+        if not active.any():
+            break
+        f, fp, _ = F(t)
+        done = np.abs(f) < _F_TOL_MM
+        pos = f > 0
+        t_hi = np.where(active & pos, t, t_hi)
+        t_lo = np.where(active & ~pos, t, t_lo)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tn = t - f / fp
+        bad = ~np.isfinite(tn) | (tn <= t_lo) | (tn >= t_hi) | (fp <= 0)
+        tn = np.where(bad, 0.5 * (t_lo + t_hi), tn)
+        tiny = (t_hi - t_lo) <= 4e-16 * np.maximum(1.0, np.abs(t))
+        active &= ~(done | tiny)
+        t = np.where(active, tn, t)
+    _, _, h1 = F(t)
+    return np.where(found, t, 0.0), found, h1
+
+
+def _check_stop(lens: Lens, p0, p1, d, alive, clipped, final=False):
+    """Clip rays whose segment p0 -> p1 (or, if ``final``, the ray beyond p0) crosses the stop plane outside it."""
+    zs = lens.stop.z_mm
+    rs = 0.5 * lens.stop.diameter_mm
+    if final:
+        crosses = alive & (p0[:, 2] <= zs) & (d[:, 2] > 0)
+    else:
+        crosses = alive & (p0[:, 2] <= zs) & (p1[:, 2] >= zs)
+    if not crosses.any():
+        return
+    dz = np.where(crosses, d[:, 2], 1.0)
+    t = np.where(crosses, (zs - p0[:, 2]) / dz, 0.0)
+    q = p0[:, :2] + d[:, :2] * t[:, None]
+    out = crosses & (np.hypot(q[:, 0], q[:, 1]) > rs * (1 + 1e-12))
+    clipped |= out
+    alive &= ~out
+
+
+def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> TraceResult:
+    """Trace rays through ``lens`` at one wavelength.
+
+    Parameters
+    ----------
+    lens
+        A :class:`~simcapture.optics.lens.Lens`.
+    origins_mm : (N, 3)
+        Ray origins in front of the lens (z below its first surface).
+    directions : (N, 3)
+        Directions (normalised here); rays with d_z <= 0 are clipped.
+    wavelength_nm
+        Vacuum wavelength; must be inside every material's range (``WavelengthRangeError`` otherwise).
+    """
+    p = np.array(origins_mm, dtype=np.float64, copy=True).reshape(-1, 3)
+    d = np.array(directions, dtype=np.float64, copy=True).reshape(-1, 3)
+    if p.shape != d.shape:
+        raise ValueError(f"trace_rays: origins_mm {p.shape} and directions {d.shape} must have the same shape (N, 3)")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(d))):
+        raise ValueError("trace_rays: origins_mm and directions must be finite")
+    norm = np.linalg.norm(d, axis=1)
+    if np.any(norm == 0):
+        raise ValueError("trace_rays: a direction has zero length")
+    d /= norm[:, None]
+    n_rays = len(p)
+    alive = d[:, 2] > 0
+    clipped = ~alive
+    tir = np.zeros(n_rays, dtype=bool)
+    weight = np.ones(n_rays)
+    opl = np.zeros(n_rays)
+    stray = np.zeros(n_rays, dtype=bool)
+
+    if lens.kind in ("ideal", "pinhole"):
+        zl = 0.0
+        t = np.where(alive, (zl - p[:, 2]) / np.where(alive, d[:, 2], 1.0), 0.0)
+        hitp = p + d * t[:, None]
+        _check_stop(lens, p, hitp, d, alive, clipped)
+        opl += np.where(alive, t, 0.0)
+        if lens.kind == "ideal":
+            f = lens.focal_length_mm
+            tgt = np.stack([f * d[:, 0] / np.where(alive, d[:, 2], 1.0),
+                            f * d[:, 1] / np.where(alive, d[:, 2], 1.0), np.full(n_rays, zl + f)], axis=1)
+            dn = tgt - hitp
+            dn /= np.linalg.norm(dn, axis=1, keepdims=True)
+            d = np.where(alive[:, None], dn, d)
+        p = np.where(alive[:, None], hitp, p)
+        if lens.stop.z_mm > zl:
+            _check_stop(lens, p, p, d, alive, clipped, final=True)
+        weight = np.where(alive, weight, 0.0)
+        return TraceResult(p, d, weight, alive, tir, clipped, opl, 1.0, stray)
+
+    for s in lens.surfaces:
+        n1 = s.material_before.n(wavelength_nm)
+        n2 = s.material_after.n(wavelength_nm)
+        idx = np.nonzero(alive)[0]
+        if idx.size == 0:
+            continue
+        ps, ds = p[idx], d[idx]
+        t, hit, h1 = intersect_surface(s, ps, ds)
+        q = ps + ds * t[:, None]
+        r = np.hypot(q[:, 0], q[:, 1])
+        ok = hit & (r <= s.semi_aperture_mm * (1 + 1e-12))
+        # the stop on the segment towards this surface
+        a_sub = ok.copy()
+        c_sub = np.zeros_like(ok)
+        _check_stop(lens, ps, q, ds, a_sub, c_sub)
+        ok &= a_sub
+        # refraction about the unit normal (oriented +z)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sr = np.where(r > 0, h1 / np.where(r > 0, r, 1.0), 0.0)
+        g = 1.0 / np.sqrt(1.0 + h1 * h1)
+        nrm = np.stack([-sr * q[:, 0] * g, -sr * q[:, 1] * g, g], axis=1)
+        dn, tir_s, cos_i, cos_t = refract(ds, nrm, n1 / n2)
+        Rs, Rp, Ts, Tp = fresnel_coefficients(n1, n2, cos_i, np.where(tir_s, 1.0, cos_t))
+        T = np.where(tir_s, 0.0, 0.5 * (Ts + Tp))
+        tir_s &= ok
+        live = ok & ~tir_s
+        # write back
+        opl[idx] += np.where(ok, n1 * t, 0.0)
+        p[idx] = np.where(ok[:, None], q, ps)
+        d[idx] = np.where(ok[:, None], dn, ds)
+        weight[idx] *= np.where(live, T, 0.0)
+        tir[idx] |= tir_s
+        clipped[idx] |= ~ok
+        if hasattr(s.geometry, "is_optical"):
+            stray[idx] |= ok & ~s.geometry.is_optical(r)
+        alive[idx] = live
+    if lens.stop.z_mm > lens.last_vertex_z_mm:
+        _check_stop(lens, p, p, d, alive, clipped, final=True)
+    weight = np.where(alive, weight, 0.0)
+    n_out = lens.surfaces[-1].material_after.n(wavelength_nm)
+    return TraceResult(p, d, weight, alive, tir, clipped, opl, float(n_out), stray)

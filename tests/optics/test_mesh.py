@@ -1,0 +1,158 @@
+import numpy as np
+import pytest
+
+from simcapture.optics import LENSES, get_lens
+from simcapture.optics.mesh import tessellate
+
+REFRACTIVE = [n for n in LENSES if get_lens(n).kind == "refractive"]
+
+
+@pytest.fixture(scope="module")
+def meshes():
+    return {n: tessellate(get_lens(n), 1e-3) for n in REFRACTIVE}
+
+
+@pytest.mark.parametrize("name", REFRACTIVE)
+def test_closed_oriented_outward(meshes, name):
+    m = meshes[name]
+    w = m.check_watertight()
+    assert w["closed"] and w["oriented"] and w["boundary_edges"] == 0 and w["nonmanifold_edges"] == 0
+    # winding agrees with the analytic vertex normals (outward)
+    vn = m.normals[m.faces].sum(axis=1)
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+    assert np.min(np.einsum("ij,ij->i", m.face_normals(), vn)) > 0.99
+    assert m.signed_volume() > 0
+
+
+def test_volume_of_unfolded_10mm():
+    lens = get_lens("peng2019_10mm")
+    m = tessellate(lens, 1e-4)
+    a, b = lens.surfaces
+    r = np.linspace(0, 11.75, 200001)
+    thick = (b.z_vertex_mm + b.geometry.sag(r)) - a.geometry.sag(r)
+    vol = np.trapezoid(2 * np.pi * r * thick, r)
+    assert m.signed_volume() == pytest.approx(vol, rel=2e-5)
+
+
+def _surface_of(lens, p):
+    """The surface a vertex sits on (closest in z) and whether it is on the rim."""
+    r = np.hypot(p[:, 0], p[:, 1])
+    zs = np.stack([s.z_vertex_mm + s.geometry.eval(np.minimum(r, s.semi_aperture_mm))[0] for s in lens.surfaces])
+    return np.argmin(np.abs(zs - p[:, 2]), axis=0), r
+
+
+@pytest.mark.parametrize("name", ["peng2019_10mm", "peng2019_3mm_folded", "asphere_singlet"])
+def test_vertex_normals_are_analytic(meshes, name):
+    lens = get_lens(name)
+    m = meshes[name]
+    k, r = _surface_of(lens, m.vertices)
+    on_face = np.abs(m.normals[:, 2]) > 1e-9  # the rim's normals are radial
+    n_ok = 0
+    for i, s in enumerate(lens.surfaces):
+        sel = (k == i) & on_face & (r < s.semi_aperture_mm - 1e-9)
+        x, y = m.vertices[sel, 0], m.vertices[sel, 1]
+        rr = np.hypot(x, y)
+        # both one-sided normals (crests carry duplicated vertices with the normal of each side)
+        cands = []
+        for d in (-1e-12, 1e-12):
+            h1 = s.geometry.eval(np.clip(rr + d, 0, None))[1]
+            g = 1 / np.sqrt(1 + h1 ** 2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c = np.where(rr > 0, h1 / np.where(rr > 0, rr, 1), 0)
+            cands.append(np.column_stack([-c * x * g, -c * y * g, g]))
+        # outward: -analytic on the entrance side of an element, +analytic on the exit side
+        sign = -1.0 if s.material_after.name != "air" else 1.0
+        dots = np.max([np.einsum("ij,ij->i", sign * cnd, m.normals[sel]) for cnd in cands], axis=0)
+        assert np.min(dots) > 1 - 1e-9
+        n_ok += sel.sum()
+    assert n_ok > 0.6 * len(m.vertices)  # all but the outermost rings and the rim
+
+
+def test_crests_have_duplicated_vertices_with_own_normals():
+    lens = get_lens("peng2019_3mm_folded")
+    m = tessellate(lens, 1e-3)
+    key = np.round(m.vertices, 9)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    dup = cnt[inv.ravel()] > 1
+    n_crest = len(lens.surfaces[0].geometry.zones()) - 1
+    # duplicated rings: the 16 crests plus the two rim edges
+    assert dup.sum() >= 2 * n_crest * 8
+    # at a crest the two copies' normals differ by roughly the riser angle
+    r = np.hypot(m.vertices[:, 0], m.vertices[:, 1])
+    rk = lens.surfaces[0].geometry.boundaries_mm[3]
+    sel = np.abs(r - rk) < 1e-9
+    nz = np.unique(np.round(m.normals[sel, 2], 6))
+    assert len(nz) == 2 and nz.min() < -0.9 and abs(nz.max()) < 0.1
+
+
+@pytest.mark.parametrize("name, tol", [("peng2019_10mm", 1e-4), ("peng2019_3mm", 1e-4), ("peng2019_3mm_folded", 1e-3)])
+def test_sag_error_under_tolerance_measured_independently(name, tol):
+    lens = get_lens(name)
+    m = tessellate(lens, tol)
+    assert m.max_sag_error_mm <= tol
+    v = m.vertices[m.faces]
+    # points inside each triangle: centroid and edge midpoints
+    pts = np.concatenate([v.mean(axis=1), 0.5 * (v[:, 0] + v[:, 1]), 0.5 * (v[:, 1] + v[:, 2]), 0.5 * (v[:, 2] + v[:, 0])])
+    fn = np.tile(m.face_normals(), (4, 1))
+    keep = np.abs(fn[:, 2]) > 0.5  # faces of the optical surfaces (not the rim)
+    pts = pts[keep]
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    errs, opts = [], []
+    for s in lens.surfaces:
+        g = s.geometry
+        opts.append(g.is_optical(r) if hasattr(g, "is_optical") else np.ones(len(r), bool))
+        z = s.z_vertex_mm + g.eval(np.minimum(r, s.semi_aperture_mm))[0]
+        errs.append(np.abs(pts[:, 2] - z))
+    k = np.argmin(errs, axis=0)  # the surface each point belongs to
+    err = np.take_along_axis(np.array(errs), k[None], 0)[0]
+    optical = np.take_along_axis(np.array(opts), k[None], 0)[0]
+    err = err[optical]  # fillets/risers: checked by distance to the circle/line inside tessellate
+    assert err.max() <= tol
+    assert err.max() > 0.2 * tol  # the spacing is not wastefully fine either
+
+
+def test_triangle_count_follows_tolerance():
+    lens = get_lens("peng2019_10mm")
+    a, b = tessellate(lens, 1e-3), tessellate(lens, 1e-4)
+    assert b.n_triangles > 4 * a.n_triangles  # ~ 1/tol: rings ~ tol^-1/2, segments ~ tol^-1/2
+
+
+def test_ply_roundtrip(tmp_path):
+    m = tessellate(get_lens("peng2019_10mm"), 1e-3)
+    path = m.write_ply(tmp_path / "lens.ply")
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode()
+    assert f"element vertex {m.n_vertices}" in header and f"element face {m.n_triangles}" in header
+    vert = np.frombuffer(data[end:end + m.n_vertices * 24], dtype="<f4").reshape(-1, 6)
+    np.testing.assert_allclose(vert[:, :3], m.vertices, atol=1e-5)
+    faces = np.frombuffer(data[end + m.n_vertices * 24:], dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    assert np.all(faces["n"] == 3) and np.array_equal(faces["i"], m.faces)
+
+
+def test_bad_tessellation_input():
+    with pytest.raises(ValueError, match="sag_tolerance_mm"):
+        tessellate(get_lens("peng2019_10mm"), 0.0)
+    with pytest.raises(ValueError, match="ideal"):
+        tessellate(get_lens("ideal"))
+
+
+def test_to_mitsuba_keeps_normals_and_refracts_outward(mono_variant):
+    import mitsuba as mi
+
+    m = tessellate(get_lens("peng2019_10mm"), 1e-3)
+    mesh = m.to_mitsuba("lens", bsdf=mi.load_dict({"type": "dielectric", "int_ior": 1.49, "ext_ior": 1.0}))
+    params = mi.traverse(mesh)
+    assert mesh.has_vertex_normals()
+    vn = np.array(params["vertex_normals"]).reshape(-1, 3)
+    np.testing.assert_allclose(vn, m.normals, atol=1e-6)
+    scene = mi.load_dict({"type": "scene", "lens": mesh})
+    ray = mi.Ray3f(mi.Point3f(0.3, 0.2, -10.0), mi.Vector3f(0, 0, 1))
+    si = scene.ray_intersect(ray)
+    assert bool(np.all(np.array(si.is_valid())))
+    t = float(np.array(si.t).ravel()[0])
+    z0 = float(get_lens("peng2019_10mm").surfaces[0].geometry.sag(np.hypot(0.3, 0.2)))
+    assert t == pytest.approx(10.0 + z0, abs=m.max_sag_error_mm + 1e-5)  # float32 + facet error
+    # the geometric and shading normals face the incoming ray (outward = toward the scene here)
+    assert float(np.array(si.n.z).ravel()[0]) < -0.99
+    assert float(np.array(si.sh_frame.n.z).ravel()[0]) < -0.99
