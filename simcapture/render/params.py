@@ -46,7 +46,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
-__all__ = ["ParameterError", "CaptureParams", "PARAMETERS", "read_defaults", "resolve_params", "parse_defines"]
+__all__ = ["ParameterError", "CaptureParams", "PARAMETERS", "read_defaults", "resolve_params", "parse_defines",
+           "scene_parameter_names"]
 
 
 class ParameterError(ValueError):
@@ -193,18 +194,49 @@ PARAMETERS = {
 }
 
 
-def read_defaults(scene_file: str | Path) -> dict[str, str]:
-    """The ``<default name=... value=...>`` entries of a Mitsuba scene file, in order."""
-    path = Path(scene_file)
-    if not path.is_file():
-        raise FileNotFoundError(f"scene file {str(path)!r} does not exist")
+def _scene_files(path: Path, seen=()) -> list[Path]:
+    """``path`` and the files it ``<include>``s, depth first in document order."""
+    if path in seen:
+        raise ParameterError(f"scene file {str(path)!r} includes itself")
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise ParameterError(f"scene file {str(path)!r} is not valid XML: {exc}") from None
+    except OSError as exc:
+        raise FileNotFoundError(f"scene file {str(path)!r} cannot be read: {exc.strerror}") from None
     if root.tag != "scene":
         raise ParameterError(f"scene file {str(path)!r}: root element is <{root.tag}>, expected <scene>")
-    return {el.get("name"): el.get("value") for el in root.iter("default")}
+    out = [path]
+    for el in root.iter("include"):
+        inc = (path.parent / el.get("filename", "")).resolve()
+        if not inc.is_file():
+            raise FileNotFoundError(f"scene file {str(path)!r} includes {el.get('filename')!r}, which does not exist")
+        out += _scene_files(inc, seen + (path,))
+    return out
+
+
+def read_defaults(scene_file: str | Path) -> dict[str, str]:
+    """The ``<default name=... value=...>`` entries of a scene file and its ``<include>``s.
+
+    As in Mitsuba's parser, the first definition of a name wins: a file that sets
+    ``<default name="lens" .../>`` before ``<include filename="lcd.xml"/>`` overrides lcd.xml's.
+    """
+    path = Path(scene_file)
+    if not path.is_file():
+        raise FileNotFoundError(f"scene file {str(path)!r} does not exist")
+    out: dict[str, str] = {}
+    for f in _scene_files(path.resolve()):
+        for el in ET.parse(f).getroot().iter("default"):
+            out.setdefault(el.get("name"), el.get("value"))
+    return out
+
+
+def scene_parameter_names(scene_file: str | Path) -> set[str]:
+    """Every ``$name`` the scene file (and its includes) substitutes."""
+    names: set[str] = set()
+    for f in _scene_files(Path(scene_file).resolve()):
+        names |= set(re.findall(r"\$([A-Za-z_][A-Za-z0-9_]*)", f.read_text()))
+    return names
 
 
 def parse_defines(items) -> dict[str, str]:

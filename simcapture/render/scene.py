@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .params import CaptureParams, ParameterError
+from .params import CaptureParams, ParameterError, scene_parameter_names
 
 __all__ = ["ScenePlan", "plan_scene", "RenderScene", "chief_ray_mapping", "stop_annulus", "LensError",
            "NATIVE_PIXEL_PITCH_UM"]
@@ -366,13 +366,6 @@ def plan_scene(p: CaptureParams) -> ScenePlan:
 # ------------------------------------------------------------------------------------------------
 # Mitsuba
 # ------------------------------------------------------------------------------------------------
-def _xml_parameter_names(path: Path) -> set[str]:
-    import re
-
-    body = path.read_text()
-    return set(re.findall(r"\$([A-Za-z_][A-Za-z0-9_]*)", body))
-
-
 class RenderScene:
     """The loaded Mitsuba scene of a :class:`ScenePlan` and the operations of the band loop.
 
@@ -400,7 +393,7 @@ class RenderScene:
         self.plan = plan
         p = plan.params
         path = Path(p.scene_file)
-        names = _xml_parameter_names(path)
+        names = scene_parameter_names(path)
         values = {**{k: v for k, v in plan.derived.items()}}
         kwargs = {k: (str(v) if not isinstance(v, str) else v) for k, v in values.items() if k in names}
         self.scene = mi.load_file(str(path), **kwargs)

@@ -148,12 +148,16 @@ class CaptureSession:
         from simcapture.camera.sensitivities import get_camera_sensitivity
         from simcapture.display import display_spectra
 
-        spec = display_spectra(self.lcd)
+        self.scene = RenderScene(self.plan)
         cam = get_camera_sensitivity(self.sensor_config.sensitivity, peak_qe=self.sensor_config.peak_qe)
-        white = (spec.wavelength_nm, spec.white[:, None])
+        if self.scene.has_display:
+            spec = display_spectra(self.lcd)
+            white = (spec.wavelength_nm, spec.white[:, None])
+        else:
+            # a scene of its own emitters: their radiance is taken as spectrally flat (equal energy)
+            white = (np.array([300.0, 1000.0]), np.ones((2, 1)))
         self.selection = select_bands(white, cam.table, self.all_bands)
         self.bands = self.selection.bands
-        self.scene = RenderScene(self.plan)
         self.variant = self.scene.variant
         lens = self.plan.lens
         self.eta = []
@@ -232,8 +236,13 @@ class CaptureSession:
         out = Path(out_dir if out_dir is not None else p.out)
         io.ensure_writable_dir(out)  # fail before rendering, not after
         cfg = dataclasses.replace(self.sensor_config, iso=p.iso, exposure_s=p.exposure_s)
-        lin = self._display_linear(image if image is not None else p.image)
-        P, black = self._band_radiance()
+        has_display = self.scene.has_display
+        if has_display:
+            lin = self._display_linear(image if image is not None else p.image)
+            P, black = self._band_radiance()
+        elif image is not None:
+            raise ParameterError(f"scene {str(p.scene_file)!r} has no display: it renders its own emitters, "
+                                 f"an image cannot be shown")
         H, W = p.resolution[1], p.resolution[0]
         B = len(self.bands)
         K = max(1, min(p.batches, p.spp))
@@ -243,7 +252,7 @@ class CaptureSession:
         if self.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=B * K + 4, unit="pass", dynamic_ncols=True,
+            bar = tqdm(total=B * K + (4 if has_display else 1), unit="pass", dynamic_ncols=True,
                        bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
         import drjit as dr
 
@@ -259,6 +268,8 @@ class CaptureSession:
                 t0 = time.perf_counter()
                 from simcapture.psf.fast import PanelGeometry
 
+                if not has_display:
+                    raise ParameterError("--method fast renders a display image; this scene has no display")
                 Lb = np.stack([black[b] + lin @ P[b] for b in range(B)])
                 w_mm, h_mm = self.lcd.shown_size_mm
                 E, info = self._fast_renderer().render_bands(
@@ -274,7 +285,8 @@ class CaptureSession:
                     tb = time.perf_counter()
                     lam = float(self.bands.center_nm[b])
                     self.scene.set_eta(self.eta[b])
-                    self.scene.set_display(black[b] + lin @ P[b])
+                    if has_display:
+                        self.scene.set_display(black[b] + lin @ P[b])
                     imgs = np.zeros((K, H, W))
                     for j in range(K):
                         if bar:
@@ -300,16 +312,20 @@ class CaptureSession:
                 rel_total = mc_relative_error(total_batches, m) if K > 1 else float("nan")
             # ground truth: four linear renders of the ideal lens
             tg = time.perf_counter()
-            G = np.zeros((4, H, W))
-            basis = [np.ones(lin.shape[:2], np.float32)] + [lin[..., c] for c in range(3)]
+            basis = ([np.ones(lin.shape[:2], np.float32)] + [lin[..., c] for c in range(3)]) if has_display else [None]
+            G = np.zeros((len(basis), H, W))
             for c, img in enumerate(basis):
                 if bar:
-                    bar.set_description(f"ground truth {c + 1}/4, {p.gt_spp} spp")
-                self.scene.set_display(img)
+                    bar.set_description(f"ground truth {c + 1}/{len(basis)}, {p.gt_spp} spp")
+                if img is not None:
+                    self.scene.set_display(img)
                 G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))
                 if bar:
                     bar.update(1)
-            E_gt = black[:, None, None] * G[0] + np.einsum("bc,chw->bhw", P, G[1:])
+            if has_display:
+                E_gt = black[:, None, None] * G[0] + np.einsum("bc,chw->bhw", P, G[1:])
+            else:
+                E_gt = np.broadcast_to(G[0], (B, H, W))
             gt_time = time.perf_counter() - tg
         finally:
             if bar:
@@ -321,6 +337,7 @@ class CaptureSession:
         # sensor and ISP
         rng = np.random.default_rng(_seed(p.seed, 0x5E45))
         sens = compute_raw(E, self.bands, cfg, rng)
+        # display white balance and colour matrix: the lab's calibration display (also for 3-D scenes)
         rgb, isp_info = process_raw(sens.raw_dn, cfg, IspConfig(), bands=self.bands, lcd=self.lcd)
         qe = sensor_band_qe(self.bands, cfg)
         photons = photons_per_pixel(E_gt, self.bands, cfg.pixel_pitch_um, cfg.exposure_s)  # (B, H, W)
@@ -351,7 +368,8 @@ class CaptureSession:
         record = {
             "scene_file": str(p.scene_file), "method": self.method, "params": p.to_dict(),
             "defines": dict(p.raw), "seed": p.seed, "spp": p.spp, "batches": K, "gt_spp": p.gt_spp,
-            "image": image if isinstance(image, str) else (p.image if image is None else "array"),
+            "image": (image if isinstance(image, str) else (p.image if image is None else "array"))
+            if has_display else None,
             "variant": self.variant, "versions": _versions(), "scene": self.plan.to_dict(),
             "lens_mesh": self.scene.mesh_info,
             "bands": {"all": self.all_bands.to_dict(), "selection": self.selection.to_dict(), "per_band": per_band},

@@ -1,0 +1,177 @@
+<?xml version="1.0" encoding="utf-8"?>
+<!--
+  A 3-D scene for the film-plane camera: four self-luminous checkerboards at 0.5, 1, 2 and 5 m,
+  left to right, each covering the same angle (8 x 8 checks of 0.02 rad), seen
+  through the 3 mm thin-plate lens focused at 1.2 m (display_distance). The blur grows with the
+  distance from the focus plane: depth-dependent defocus on top of the lens' field-dependent PSF.
+  Radiance in W sr^-1 m^-2 nm^-1, spectrally flat (equal-energy) in every band.
+
+  Render: python -m simcapture.render scenes/depth.xml   (the `image` parameter is not used)
+  Same parameters and placeholders as lcd.xml (see there); no display.
+-->
+<scene version="3.0.0">
+    <!-- ================= capture parameters (-D name=value) ================= -->
+    <default name="image" value="skimage:astronaut"/>      <!-- file, or skimage:<name> -->
+    <default name="lens" value="peng2019_3mm_folded"/>      <!-- simcapture.optics preset -->
+    <default name="sensor_z" value="auto"/>                 <!-- film z in mm, or auto (focus solver) -->
+    <default name="focus" value="peak"/>                    <!-- auto focus criterion: peak | rms | paraxial -->
+    <default name="focus_wavelength" value="550"/>          <!-- nm -->
+    <default name="display" value="asus_pa32uc"/>           <!-- simcapture.display LCD preset -->
+    <default name="display_distance" value="1200"/>         <!-- focus distance here: mm from the lens' first vertex -->
+    <default name="display_x" value="0"/>                   <!-- display centre offset, mm -->
+    <default name="display_y" value="0"/>
+    <default name="display_yaw" value="0"/>                 <!-- rotation about +y, degrees -->
+    <default name="white_luminance" value="80"/>            <!-- cd/m^2 -->
+    <default name="texture" value="auto"/>                  <!-- display texture grid: auto | native | WxH -->
+    <default name="resolution" value="600x400"/>            <!-- film pixels (binned: 10x10 of 5.97 um) -->
+    <default name="film_width" value="35.82"/>              <!-- mm, 6000 x 5.97 um -->
+    <default name="spp" value="64"/>
+    <default name="batches" value="4"/>                     <!-- independent batches for the MC error -->
+    <default name="gt_spp" value="64"/>
+    <default name="gt" value="lens"/>                       <!-- ground-truth geometry: lens | none -->
+    <default name="bands" value="visible_30nm"/>
+    <default name="exposure" value="0.0333333"/>            <!-- s -->
+    <default name="iso" value="50"/>
+    <default name="seed" value="0"/>
+    <default name="out" value="out/depth"/>
+    <default name="integrator" value="lensfollow"/>         <!-- lensfollow | path -->
+    <default name="max_depth" value="5"/>
+
+    <!-- ================= derived (recomputed by simcapture.render) ================= -->
+    <default name="lens_mode" value="mesh"/>
+    <default name="film_px_w" value="600"/>
+    <default name="film_px_h" value="400"/>
+    <default name="pixel_pitch_um" value="59.7"/>
+    <default name="sensor_z_mm" value="44.0"/>
+    <default name="aperture_z_mm" value="3.0"/>
+    <default name="aperture_diameter_mm" value="23.5"/>
+    <default name="focal_length_mm" value="44.0"/>
+    <default name="gt_sensor_z_mm" value="45.1"/>
+    <default name="gt_aperture_z_mm" value="-0.5"/>
+    <default name="gt_aperture_diameter_mm" value="23.5"/>
+    <default name="gt_focal_length_mm" value="43.4"/>
+    <default name="display_half_w" value="298.9"/>
+    <default name="display_half_h" value="199.3"/>
+    <default name="display_z" value="-1200"/>
+
+    <integrator type="$integrator">
+        <integer name="max_depth" value="$max_depth"/>
+    </integrator>
+
+    <!-- the capture camera: film-plane sensor shooting at the lens' exit aperture -->
+    <sensor type="filmplane" id="camera">
+        <string name="lens_mode" value="$lens_mode"/>
+        <float name="sensor_z" value="$sensor_z_mm"/>
+        <float name="pixel_pitch_um" value="$pixel_pitch_um"/>
+        <float name="aperture_z" value="$aperture_z_mm"/>
+        <float name="aperture_diameter" value="$aperture_diameter_mm"/>
+        <float name="focal_length" value="$focal_length_mm"/>
+        <sampler type="independent">
+            <integer name="sample_count" value="$spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$film_px_w"/>
+            <integer name="height" value="$film_px_h"/>
+            <string name="pixel_format" value="luminance"/>
+            <boolean name="sample_border" value="false"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <!-- ground truth: the ideal lens of the same focal length and pose on the same pixel grid -->
+    <sensor type="filmplane" id="gt_camera">
+        <string name="lens_mode" value="ideal"/>
+        <float name="sensor_z" value="$gt_sensor_z_mm"/>
+        <float name="pixel_pitch_um" value="$pixel_pitch_um"/>
+        <float name="aperture_z" value="$gt_aperture_z_mm"/>
+        <float name="aperture_diameter" value="$gt_aperture_diameter_mm"/>
+        <float name="focal_length" value="$gt_focal_length_mm"/>
+        <sampler type="independent">
+            <integer name="sample_count" value="$gt_spp"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$film_px_w"/>
+            <integer name="height" value="$film_px_h"/>
+            <string name="pixel_format" value="luminance"/>
+            <boolean name="sample_border" value="false"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+
+    <!-- near_0_5m: 500 mm in front of the lens, half size 40 mm, 8x8 checks of 10 mm -->
+    <shape type="rectangle" id="near_0_5m">
+        <transform name="to_world">
+            <scale x="40" y="40"/>
+            <translate x="-150" y="-25" z="-500"/>
+        </transform>
+        <bsdf type="diffuse"><float name="reflectance" value="0"/></bsdf>
+        <emitter type="area">
+            <texture type="checkerboard" name="radiance">
+                <float name="color0" value="0.0001"/>
+                <float name="color1" value="0.002"/>
+                <transform name="to_uv"><scale x="4" y="4"/></transform>
+            </texture>
+        </emitter>
+    </shape>
+    <!-- at_1m: 1000 mm in front of the lens, half size 80 mm, 8x8 checks of 20 mm -->
+    <shape type="rectangle" id="at_1m">
+        <transform name="to_world">
+            <scale x="80" y="80"/>
+            <translate x="-100" y="-50" z="-1000"/>
+        </transform>
+        <bsdf type="diffuse"><float name="reflectance" value="0"/></bsdf>
+        <emitter type="area">
+            <texture type="checkerboard" name="radiance">
+                <float name="color0" value="0.0001"/>
+                <float name="color1" value="0.002"/>
+                <transform name="to_uv"><scale x="4" y="4"/></transform>
+            </texture>
+        </emitter>
+    </shape>
+    <!-- at_2m: 2000 mm in front of the lens, half size 160 mm, 8x8 checks of 40 mm -->
+    <shape type="rectangle" id="at_2m">
+        <transform name="to_world">
+            <scale x="160" y="160"/>
+            <translate x="200" y="100" z="-2000"/>
+        </transform>
+        <bsdf type="diffuse"><float name="reflectance" value="0"/></bsdf>
+        <emitter type="area">
+            <texture type="checkerboard" name="radiance">
+                <float name="color0" value="0.0001"/>
+                <float name="color1" value="0.002"/>
+                <transform name="to_uv"><scale x="4" y="4"/></transform>
+            </texture>
+        </emitter>
+    </shape>
+    <!-- far_5m: 5000 mm in front of the lens, half size 400 mm, 8x8 checks of 100 mm -->
+    <shape type="rectangle" id="far_5m">
+        <transform name="to_world">
+            <scale x="400" y="400"/>
+            <translate x="1500" y="250" z="-5000"/>
+        </transform>
+        <bsdf type="diffuse"><float name="reflectance" value="0"/></bsdf>
+        <emitter type="area">
+            <texture type="checkerboard" name="radiance">
+                <float name="color0" value="0.0001"/>
+                <float name="color1" value="0.002"/>
+                <transform name="to_uv"><scale x="4" y="4"/></transform>
+            </texture>
+        </emitter>
+    </shape>
+
+    <!-- the lens (dielectric mesh) and the aperture stop (absorbing annulus): placeholders -->
+    <shape type="ply" id="lens">
+        <string name="filename" value="meshes/placeholder.ply"/>
+        <boolean name="face_normals" value="false"/>
+        <bsdf type="dielectric">
+            <float name="int_ior" value="1.4906"/>
+            <float name="ext_ior" value="1.0"/>
+        </bsdf>
+    </shape>
+    <shape type="ply" id="stop">
+        <string name="filename" value="meshes/placeholder.ply"/>
+        <bsdf type="diffuse">
+            <float name="reflectance" value="0"/>
+        </bsdf>
+    </shape>
+</scene>
