@@ -39,17 +39,22 @@ def _finite(v, who: str) -> np.ndarray:
 def eotf_sRGB(code) -> np.ndarray:
     """sRGB EOTF (IEC 61966-2-1): code value -> linear. ``eotf_sRGB(0.5) ≈ 0.2140``."""
     v = _finite(code, "eotf_sRGB")
-    a = np.abs(v)
-    lin = np.where(a <= 0.04045, a / 12.92, ((a + 0.055) / 1.055) ** 2.4)
-    return np.sign(v) * lin
+    a = np.array(np.abs(v), dtype=np.float64, ndmin=1)
+    lin = a / 12.92
+    m = a > 0.04045
+    lin[m] = ((a[m] + 0.055) / 1.055) ** 2.4  # the power only where it applies (large images)
+    return np.copysign(lin.reshape(v.shape), v)
 
 
 def eotf_inverse_sRGB(linear) -> np.ndarray:
     """Inverse sRGB EOTF (the sRGB encoding): linear -> code value."""
     v = _finite(linear, "eotf_inverse_sRGB")
-    a = np.abs(v)
-    code = np.where(a <= 0.0031308, a * 12.92, 1.055 * a ** (1.0 / 2.4) - 0.055)
-    return np.sign(v) * code
+    a = np.array(np.abs(v), dtype=np.float64, ndmin=1)
+    code = a * 12.92
+    m = a > 0.0031308
+    c = np.cbrt(a[m])
+    code[m] = 1.055 * (c * np.sqrt(np.sqrt(c))) - 0.055  # a^(1/2.4) = a^(5/12) = a^(1/3) · a^(1/12), ~10x faster
+    return np.copysign(code.reshape(v.shape), v)
 
 
 def eotf_gamma22(code) -> np.ndarray:
