@@ -1,0 +1,206 @@
+"""Cross-channel TV deconvolution (supplement eq. 1) by ADMM with shrinkage.
+
+Problem, for the latent image ``i`` (C, H, W) of a blurry ``b`` with per-channel PSFs ``p_c``::
+
+    min_i  Σ_c μ/2 ||b_c - p_c * i_c||²  +  β Σ_c ||D i_c||₁  +  γ Σ_c Σ_{l≠c} ||D i_c - D i_l||₁
+
+``D`` = forward differences along x and y (anisotropic TV). Each unordered channel pair appears
+twice in the double sum, so it carries weight 2γ below. Boundaries are periodic (circular
+convolution and differences) on the image padded by ``pad_px`` mirrored pixels; the padding is
+cropped from the result, and the reported objective is that of the padded periodic problem.
+
+ADMM (Boyd et al. 2011, scaled form) with split variables ``z_1 = D i`` (all channels) and
+``z_2 = D(i_c - i_l)`` (channel pairs):
+
+- x-update: ``(μ PᴴP + ρ DᴴD (I_C + L)) i = μ Pᴴ b + ρ Dᴴ(z_1 - u_1) + ρ Σ_pairs (e_c - e_l) Dᴴ(z_2 - u_2)``
+  where ``L = C I - 1 1ᵀ`` is the complete graph's Laplacian. In Fourier space this is, per
+  frequency, a C x C system ``diag(a) - s 1 1ᵀ`` with ``a_c = μ|P_c|² + s (1 + C)``, ``s = ρ|D|²``,
+  solved exactly by Sherman–Morrison. With ``μ > 0`` and PSFs summing to 1 the denominators are
+  >= min(μ, s) > 0 at every frequency: no division by zero for any weights.
+- z-updates: soft thresholding (shrinkage) by β/ρ and 2γ/ρ.
+- ρ is fixed at ``sqrt(μ max(β, 2γ))`` by default; over a sweep of μ, β, γ in [1e-6, 1e4] this
+  converged as fast as, and more reliably than, residual balancing (Boyd et al. 2011, Sec. 3.4.1;
+  ``adapt_rho=True``: factor 2 when one residual exceeds 10x the other, duals rescaled).
+
+Stopping: relative objective change ``|f_k - f_{k-1}| / |f_k| < tol`` (after ``min_iters``) with
+relative primal and dual residuals below ``res_tol``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .wiener import _check, crop_image, pad_image, psf2otf
+
+__all__ = ["TVResult", "tv_objective", "tv_deconvolve"]
+
+
+@dataclass
+class TVResult:
+    """Result of :func:`tv_deconvolve`.
+
+    ``objective[k]`` is the objective after iteration k+1 (``objective_initial`` at i = b);
+    ``rel_change[k]`` its relative change; ``time_s[k]`` the elapsed time.
+    """
+
+    image: torch.Tensor
+    objective: list = field(default_factory=list)
+    rel_change: list = field(default_factory=list)
+    time_s: list = field(default_factory=list)
+    rho: list = field(default_factory=list)
+    objective_initial: float = float("nan")
+    iterations: int = 0
+    converged: bool = False
+
+
+def _grad(x: torch.Tensor) -> torch.Tensor:
+    """Periodic forward differences: (..., C, H, W) -> (..., C, 2, H, W) [d/dx, d/dy]."""
+    return torch.stack([torch.roll(x, -1, -1) - x, torch.roll(x, -1, -2) - x], dim=-3)
+
+
+def _grad_T(g: torch.Tensor) -> torch.Tensor:
+    """Adjoint of :func:`_grad`: (..., 2, H, W) -> (..., H, W)."""
+    gx, gy = g[..., 0, :, :], g[..., 1, :, :]
+    return (torch.roll(gx, 1, -1) - gx) + (torch.roll(gy, 1, -2) - gy)
+
+
+def _K_T(v1: torch.Tensor, v2: torch.Tensor, pairs) -> torch.Tensor:
+    """Adjoint of i -> (D i, [D(i_c - i_l)]_pairs)."""
+    v = v1.clone()
+    for p, (c, l) in enumerate(pairs):
+        v[c] = v[c] + v2[p]
+        v[l] = v[l] - v2[p]
+    return _grad_T(v)
+
+
+def _pairs(C: int) -> list[tuple[int, int]]:
+    return [(c, l) for c in range(C) for l in range(c + 1, C)]
+
+
+def tv_objective(i: torch.Tensor, b: torch.Tensor, otf: torch.Tensor, mu: float, beta: float, gamma: float) -> float:
+    """Objective of eq. 1 (periodic model) at ``i`` (C, H, W), in float64."""
+    r = torch.fft.ifft2(otf * torch.fft.fft2(i)).real - b
+    g = _grad(i)
+    val = 0.5 * mu * float((r**2).sum()) + beta * float(g.abs().sum())
+    for c, l in _pairs(i.shape[-3]):
+        val += 2.0 * gamma * float((g[c] - g[l]).abs().sum())
+    return val
+
+
+def _shrink(v: torch.Tensor, t: float) -> torch.Tensor:
+    return torch.sign(v) * torch.clamp(v.abs() - t, min=0.0)
+
+
+def tv_deconvolve(image, psf, mu: float = 2000.0, beta: float = 1.0, gamma: float = 1.0, iters: int = 300,
+                  tol: float = 1e-4, min_iters: int = 5, res_tol: float = 1e-2, rho: float | None = None, adapt_rho: bool = False,
+                  pad_px: int | None = None, pad_mode: str = "reflect") -> TVResult:
+    """Cross-channel TV deconvolution of ``image`` (C, H, W) with ``psf`` (h, w) or (C, h, w).
+
+    Parameters
+    ----------
+    mu, beta, gamma : float
+        Weights of eq. 1: data term (> 0), TV (>= 0), cross-channel (>= 0).
+    iters, tol, min_iters : stopping rule (see module notes); ``tol=0`` runs all ``iters``.
+    res_tol : the primal and dual residuals must also be below ``res_tol`` times their scales
+        (Boyd et al. 2011, Sec. 3.3.1, relative criterion) before the objective test may stop the
+        run: an objective that stalls while x and z still disagree is not convergence.
+    rho : initial ADMM penalty (default ``sqrt(μ max(β, 2γ))``, the geometric mean of the data and
+        prior weights); ``adapt_rho`` enables residual balancing.
+
+    Computation is in float64. Returns a :class:`TVResult` (image cropped back to (C, H, W)).
+    """
+    image, psf = _check(image, psf)
+    if image.ndim != 3:
+        raise ValueError(f"tv_deconvolve: image must be (C, H, W), got {tuple(image.shape)}")
+    for name, v, lo in (("mu", mu, 0.0), ("beta", beta, 0.0), ("gamma", gamma, 0.0)):
+        if not (math.isfinite(v) and (v > lo if name == "mu" else v >= lo)):
+            raise ValueError(f"tv_deconvolve: {name} must be finite and {'> 0' if name == 'mu' else '>= 0'}, got {v}")
+    if iters < 1:
+        raise ValueError(f"tv_deconvolve: iters must be >= 1, got {iters}")
+    t0 = time.perf_counter()
+    b0 = image.to(torch.float64)
+    psf = psf.to(torch.float64)
+    psf = psf / psf.sum(dim=(-2, -1), keepdim=True)
+    h, w = psf.shape[-2:]
+    pad = (0, 0) if pad_mode == "wrap" else ((pad_px if pad_px is not None else h), (pad_px if pad_px is not None else w))
+    b = pad_image(b0, pad, pad_mode)
+    C, H, W = b.shape
+    P = psf2otf(psf, (H, W))                                         # (C, H, W)
+    # transfer functions of the difference operators: FFT of their response to a delta at (0, 0)
+    delta = torch.zeros((H, W), dtype=torch.float64)
+    delta[0, 0] = 1.0
+    dx, dy = torch.fft.fft2(_grad(delta))
+    D2 = dx.abs() ** 2 + dy.abs() ** 2                              # |D|², (H, W)
+    P2 = P.abs() ** 2
+    PHb = torch.conj(P) * torch.fft.fft2(b)
+    pairs = _pairs(C)
+
+    def solve(rhs: torch.Tensor, rho_: float) -> torch.Tensor:
+        s = rho_ * D2
+        a = mu * P2 + s * (1 + C)
+        ra = rhs / a
+        corr = s * ra.sum(0) / (1.0 - s * (1.0 / a).sum(0))
+        return ra + corr / a
+
+    def DH(v: torch.Tensor) -> torch.Tensor:
+        """Adjoint of _grad in Fourier space: (..., 2, H, W) real -> (..., H, W) spectrum."""
+        V = torch.fft.fft2(v)
+        return torch.conj(dx) * V[..., 0, :, :] + torch.conj(dy) * V[..., 1, :, :]
+
+    rho_ = float(rho) if rho is not None else math.sqrt(mu * max(beta, 2 * gamma, 1e-8 * mu))
+    x = b.clone()
+    g = _grad(x)
+    z1, u1 = g.clone(), torch.zeros_like(g)
+    z2 = torch.stack([g[c] - g[l] for c, l in pairs]) if pairs else g.new_zeros((0, 2, H, W))
+    u2 = torch.zeros_like(z2)
+    res = TVResult(image=b0)
+    res.objective_initial = prev = tv_objective(x, b, P, mu, beta, gamma)
+    for k in range(iters):
+        rhs = mu * PHb + rho_ * DH(z1 - u1)
+        if pairs:
+            q = DH(z2 - u2)                                        # (n_pairs, H, W) spectra
+            for p_idx, (c, l) in enumerate(pairs):
+                rhs[c] = rhs[c] + rho_ * q[p_idx]
+                rhs[l] = rhs[l] - rho_ * q[p_idx]
+        x = torch.fft.ifft2(solve(rhs, rho_)).real
+        g = _grad(x)
+        z1_old, z2_old = z1, z2
+        z1 = _shrink(g + u1, beta / rho_)
+        u1 = u1 + g - z1
+        if pairs:
+            gp = torch.stack([g[c] - g[l] for c, l in pairs])
+            z2 = _shrink(gp + u2, 2 * gamma / rho_)
+            u2 = u2 + gp - z2
+        else:
+            gp = z2
+        # residuals (Boyd et al. 2011, eq. 3.12-3.13): primal Kx - z, dual ρ Kᵀ(z - z_old)
+        r_p = math.sqrt(float(((g - z1) ** 2).sum() + ((gp - z2) ** 2).sum()))
+        r_d = rho_ * float(torch.linalg.vector_norm(_K_T(z1 - z1_old, z2 - z2_old, pairs)))
+        scale_p = max(math.sqrt(float((g**2).sum() + (gp**2).sum())), math.sqrt(float((z1**2).sum() + (z2**2).sum())), 1e-300)
+        scale_d = max(rho_ * float(torch.linalg.vector_norm(_K_T(u1, u2, pairs))), 1e-300)
+        res_ok = r_p <= res_tol * scale_p + 1e-12 and r_d <= res_tol * scale_d + 1e-12
+        f = tv_objective(x, b, P, mu, beta, gamma)
+        rel = abs(f - prev) / max(abs(f), 1e-300)
+        res.objective.append(f)
+        res.rel_change.append(rel)
+        res.time_s.append(time.perf_counter() - t0)
+        res.rho.append(rho_)
+        prev = f
+        res.iterations = k + 1
+        if tol > 0 and k + 1 >= min_iters and rel < tol and res_ok:
+            res.converged = True
+            break
+        if adapt_rho:
+            if r_p > 10 * r_d and rho_ < 1e12:
+                rho_ *= 2.0
+                u1, u2 = u1 / 2.0, u2 / 2.0
+            elif r_d > 10 * r_p and rho_ > 1e-12:
+                rho_ /= 2.0
+                u1, u2 = u1 * 2.0, u2 * 2.0
+    res.image = crop_image(x, pad).to(image.dtype)
+    return res

@@ -1,0 +1,263 @@
+"""PSF maps: PSFs sampled along the field radius, their files, and the blur they describe.
+
+A thin-plate lens is (nearly) rotationally symmetric, so its spatially varying PSF is described by
+PSFs sampled at a few field radii along the **+x axis** from the optical centre. A PSF at azimuth θ is
+the +x PSF rotated by θ; in the polar ring patches of :mod:`recon.baselines.rings` (rows = radius,
+columns = arc length) every PSF of a ring is therefore the same: the +x PSF with its x axis along the
+rows (``psf.T``).
+
+Files (the reconstruction side of the interface; ``simcapture.psf`` can write the same)::
+
+    OUT/psf/psf_map.json   {"centre_xy_px": [cx, cy], "field_radius_px": [r_0, ...],
+                            "files": ["psf_00.exr", ...], "note": ...}
+    OUT/psf/psf_NN.exr     one RGB PSF per radius, odd or even size, centre pixel at (h//2, w//2),
+                           each channel summing to 1
+
+Pixel coordinates: x = column, y = row, pixel centres at integers.
+
+The synthetic "thin-plate-like" PSF (:class:`ThinPlateLikePSF`) mimics the measured shape of the
+paper's deep-Fresnel lenses: a sharp peak from the central f/5.4 zone on a wide, almost constant
+tail from the outer zone (Peng et al. 2019, Fig. 5), with the peak's share of the energy falling
+and both parts widening toward the edge of the field, and a per-channel tail scale for the
+residual chromatic blur. It is a stand-in for the simulated lens, not a physical model of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "PSFMap",
+    "ThinPlateLikePSF",
+    "thinplate_like_psf",
+    "make_psf_map",
+    "write_psf_map",
+    "read_psf_map",
+    "apply_psf_map",
+    "PSF_DIR",
+]
+
+PSF_DIR = "psf"
+
+
+@dataclass(frozen=True)
+class PSFMap:
+    """PSFs sampled at field radii along +x from the optical centre.
+
+    Attributes
+    ----------
+    centre_xy_px : (float, float)
+        Optical centre in pixel coordinates (x = column, y = row).
+    field_radius_px : ndarray, shape (K,)
+        Increasing field radii (px) at which the PSFs are sampled.
+    psfs : ndarray, shape (K, C, h, w), float64
+        Each channel sums to 1; centre pixel at ``(h//2, w//2)``.
+    """
+
+    centre_xy_px: tuple[float, float]
+    field_radius_px: np.ndarray
+    psfs: np.ndarray
+
+    def __post_init__(self):
+        r = np.asarray(self.field_radius_px, dtype=np.float64)
+        p = np.asarray(self.psfs, dtype=np.float64)
+        if r.ndim != 1 or len(r) < 1 or np.any(np.diff(r) <= 0):
+            raise ValueError(f"PSFMap: field_radius_px must be 1-D and strictly increasing, got {r}")
+        if p.ndim != 4 or p.shape[0] != len(r):
+            raise ValueError(f"PSFMap: psfs must have shape (K={len(r)}, C, h, w), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("PSFMap: psfs contain NaN or inf")
+        sums = p.sum(axis=(2, 3))
+        if np.any(sums <= 0):
+            raise ValueError(f"PSFMap: every PSF channel must have a positive sum, got sums {sums.ravel()}")
+        object.__setattr__(self, "field_radius_px", r)
+        object.__setattr__(self, "psfs", p / sums[..., None, None])
+        object.__setattr__(self, "centre_xy_px", (float(self.centre_xy_px[0]), float(self.centre_xy_px[1])))
+
+    @property
+    def n_channels(self) -> int:
+        return self.psfs.shape[1]
+
+    def weights(self, radius_px: np.ndarray) -> np.ndarray:
+        """Linear-interpolation weights of the K PSFs at ``radius_px`` (clamped at both ends).
+
+        Returns shape ``(K,) + radius_px.shape``, summing to 1 over K.
+        """
+        r = np.asarray(radius_px, dtype=np.float64)
+        rk = self.field_radius_px
+        K = len(rk)
+        w = np.zeros((K,) + r.shape)
+        if K == 1:
+            w[0] = 1.0
+            return w
+        rc = np.clip(r, rk[0], rk[-1])
+        j = np.clip(np.searchsorted(rk, rc, side="right") - 1, 0, K - 2)
+        t = (rc - rk[j]) / (rk[j + 1] - rk[j])
+        for k in range(K):
+            w[k] = np.where(j == k, 1.0 - t, 0.0) + np.where(j + 1 == k, t, 0.0)
+        return w
+
+    def psf_at(self, radius_px: float) -> np.ndarray:
+        """The PSF (C, h, w) interpolated at one field radius (along +x)."""
+        w = self.weights(np.asarray(radius_px))
+        return np.tensordot(w, self.psfs, axes=(0, 0))
+
+    def radius_grid(self, shape: tuple[int, int]) -> np.ndarray:
+        """Field radius (px) of every pixel of an image of ``shape`` (H, W)."""
+        H, W = shape
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+        return np.hypot(xx - self.centre_xy_px[0], yy - self.centre_xy_px[1])
+
+
+@dataclass(frozen=True)
+class ThinPlateLikePSF:
+    """Parameters of the synthetic sharp-peak + wide-tail PSF; ``*_centre`` on axis, ``*_edge`` at
+    the field edge (normalised field radius 1), linear in between.
+
+    Attributes (all px)
+    -------------------
+    peak_weight_* : share of the energy in the Gaussian peak (the rest is in the disc tail).
+    peak_sigma_*_px : standard deviation of the Gaussian peak.
+    tail_radius_*_px : radius of the uniform disc tail.
+    channel_tail_scale : per-channel factor on the tail radius (chromatic blur), R, G, B.
+    size_px : PSF support (odd or even).
+    """
+
+    peak_weight_centre: float = 0.55
+    peak_weight_edge: float = 0.30
+    peak_sigma_centre_px: float = 0.6
+    peak_sigma_edge_px: float = 1.4
+    tail_radius_centre_px: float = 4.0
+    tail_radius_edge_px: float = 7.0
+    channel_tail_scale: tuple[float, float, float] = (1.15, 1.0, 0.9)
+    size_px: int = 21
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            if any((not np.isfinite(x)) or x < 0 for x in vals):
+                raise ValueError(f"ThinPlateLikePSF: {f.name} must be finite and >= 0, got {v}")
+        if not (0 < self.peak_weight_centre <= 1 and 0 < self.peak_weight_edge <= 1):
+            raise ValueError("ThinPlateLikePSF: peak weights must lie in (0, 1]")
+        if self.size_px < 3:
+            raise ValueError(f"ThinPlateLikePSF: size_px must be >= 3, got {self.size_px}")
+
+
+def _disc(radius_px: float, size: int, supersample: int = 8) -> np.ndarray:
+    """Area-sampled uniform disc of ``radius_px`` centred on pixel (size//2, size//2)."""
+    c = size // 2
+    s = (np.arange(size * supersample) + 0.5) / supersample - 0.5 - c
+    yy, xx = np.meshgrid(s, s, indexing="ij")
+    inside = (np.hypot(xx, yy) <= max(radius_px, 0.5)).astype(np.float64)
+    return inside.reshape(size, supersample, size, supersample).mean(axis=(1, 3))
+
+
+def thinplate_like_psf(field_norm: float, spec: ThinPlateLikePSF = ThinPlateLikePSF()) -> np.ndarray:
+    """The synthetic PSF (3, size, size) at normalised field radius ``field_norm`` in [0, 1]."""
+    t = float(np.clip(field_norm, 0.0, 1.0))
+    lerp = lambda a, b: (1 - t) * a + t * b  # noqa: E731
+    wp = lerp(spec.peak_weight_centre, spec.peak_weight_edge)
+    sig = max(lerp(spec.peak_sigma_centre_px, spec.peak_sigma_edge_px), 1e-3)
+    R = lerp(spec.tail_radius_centre_px, spec.tail_radius_edge_px)
+    n = spec.size_px
+    c = n // 2
+    yy, xx = np.mgrid[0:n, 0:n] - c
+    g = np.exp(-(xx**2 + yy**2) / (2 * sig**2))
+    g /= g.sum()
+    out = []
+    for scale in spec.channel_tail_scale:
+        d = _disc(R * scale, n)
+        d /= d.sum()
+        out.append(wp * g + (1 - wp) * d)
+    return np.stack(out)
+
+
+def make_psf_map(shape: tuple[int, int], spec: ThinPlateLikePSF = ThinPlateLikePSF(), n_radii: int = 5,
+                 centre_xy_px: tuple[float, float] | None = None) -> PSFMap:
+    """A :class:`PSFMap` of the synthetic PSF for an image of ``shape`` (H, W); field radius 1 is the
+    distance from the centre to the farthest corner."""
+    H, W = shape
+    cx, cy = centre_xy_px if centre_xy_px is not None else ((W - 1) / 2.0, (H - 1) / 2.0)
+    r_max = max(np.hypot(x - cx, y - cy) for x in (0, W - 1) for y in (0, H - 1))
+    radii = np.linspace(0.0, r_max, n_radii)
+    return PSFMap((cx, cy), radii, np.stack([thinplate_like_psf(r / r_max, spec) for r in radii]))
+
+
+def write_psf_map(root: str | Path, psf_map: PSFMap, note: str = "") -> Path:
+    """Write ``psf_map`` to ``root/psf/`` (EXR per radius + JSON index), atomically per file."""
+    from simcapture.io import write_exr, write_json
+
+    d = Path(root) / PSF_DIR
+    files = []
+    for k, psf in enumerate(psf_map.psfs):
+        name = f"psf_{k:02d}.exr"
+        write_exr(d / name, np.moveaxis(psf, 0, -1).astype(np.float32))
+        files.append(name)
+    return write_json(d / "psf_map.json", {
+        "centre_xy_px": list(psf_map.centre_xy_px),
+        "field_radius_px": psf_map.field_radius_px.tolist(),
+        "files": files,
+        "note": note or "PSFs sampled along +x from the optical centre; centre pixel (h//2, w//2)",
+    })
+
+
+def read_psf_map(root: str | Path) -> PSFMap:
+    """Read ``root/psf/psf_map.json`` and its EXRs.
+
+    Raises
+    ------
+    FileNotFoundError
+        When the dataset has no PSF map (the PSF-based baselines need one).
+    ValueError
+        On a malformed index.
+    """
+    from simcapture.io import read_exr, read_json
+
+    d = Path(root) / PSF_DIR
+    index = d / "psf_map.json"
+    if not index.is_file():
+        raise FileNotFoundError(
+            f"no PSF map at {str(index)!r}: the Wiener/TV baselines need the lens PSFs "
+            f"(write them with recon.psfmap.write_psf_map or the simcapture.psf job)")
+    meta = read_json(index)
+    for key in ("centre_xy_px", "field_radius_px", "files"):
+        if key not in meta:
+            raise ValueError(f"PSF map {str(index)!r} lacks the field {key!r}")
+    if len(meta["files"]) != len(meta["field_radius_px"]):
+        raise ValueError(f"PSF map {str(index)!r}: {len(meta['files'])} files for "
+                         f"{len(meta['field_radius_px'])} radii")
+    psfs = []
+    for name in meta["files"]:
+        ch = read_exr(d / name)
+        arr = ch["RGB"] if "RGB" in ch else ch[next(iter(ch))][..., None]
+        psfs.append(np.moveaxis(arr.astype(np.float64), -1, 0))
+    return PSFMap(tuple(meta["centre_xy_px"]), np.asarray(meta["field_radius_px"]), np.stack(psfs))
+
+
+def apply_psf_map(image: np.ndarray, psf_map: PSFMap, mode: str = "reflect") -> np.ndarray:
+    """Spatially varying blur of ``image`` (H, W, C) by ``psf_map``.
+
+    Model: ``y(x) = Σ_k a_k(r(x)) (p_k * i)(x)``, the image blurred by each sampled PSF and the results
+    interpolated linearly in field radius (the "interpolated PSF" model of Nagy & O'Leary 1998). Rotated
+    off-axis PSFs are ignored here (exact for the rotationally symmetric synthetic PSF).
+    ``mode`` is the boundary handling of :func:`scipy.ndimage.convolve`.
+    """
+    from scipy import ndimage
+
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim != 3 or img.shape[2] != psf_map.n_channels:
+        raise ValueError(f"apply_psf_map: image must be (H, W, {psf_map.n_channels}), got {img.shape}")
+    w = psf_map.weights(psf_map.radius_grid(img.shape[:2]))
+    out = np.zeros_like(img)
+    for k, psf in enumerate(psf_map.psfs):
+        if not np.any(w[k] > 0):
+            continue
+        for c in range(img.shape[2]):
+            # ndimage.convolve centres an (h, w) kernel at (h//2, w//2): the PSF convention here.
+            out[..., c] += w[k] * ndimage.convolve(img[..., c], psf[c], mode=mode)
+    return out
