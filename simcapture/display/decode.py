@@ -7,8 +7,9 @@ extension              reader                               sample types
 =====================  ===================================  ==========================================
 .png                   imagecodecs (libpng)                 8- and 16-bit; grey, grey+alpha, RGB, RGBA,
                                                             palette (expanded)
-.jpg .jpeg             imageio (Pillow)                     8-bit grey / RGB
-.tif .tiff             imageio (tifffile)                   8-, 16-bit integer, float32/64
+.jpg .jpeg             imageio (Pillow, converted to RGB)   8-bit grey / RGB / CMYK
+.tif .tiff             tifffile (first page)                8-, 16-bit integer, float32/64; grey, RGB(A),
+                                                            palette (CMYK/Lab refused)
 .exr                   :func:`simcapture.io.read_exr`       float (taken as *linear* light, see below)
 =====================  ===================================  ==========================================
 
@@ -17,7 +18,7 @@ extension              reader                               sample types
 Code values are scaled to [0, 1] by the type's full range (``/255``, ``/65535``); float TIFFs are taken
 as code values in [0, 1]. EXR files hold scene/linear-light values: they are returned with
 ``is_linear=True`` and :func:`simcapture.display.lcd.load_display_image` converts them to code values
-through the inverse EOTF (values above 1 cannot be shown by the panel and are clipped, counted).
+through the inverse EOTF (values above 1 cannot be shown by the panel and are clipped).
 
 Channel layouts: ``(H, W)`` grey and ``(H, W, 1)`` are replicated to RGB; ``(H, W, 2)`` is grey +
 alpha; ``(H, W, 3)`` RGB; ``(H, W, 4)`` RGBA. EXR channels ``R, G, B`` (+ ``A``) or a single ``Y``.
@@ -168,6 +169,29 @@ def _read_exr_array(path: Path) -> np.ndarray:
     raise UnsupportedImageError(f"EXR file {str(path)!r}: channels {sorted(ch)}; expected R,G,B[,A] or Y[,A]")
 
 
+def _read_tiff(path: Path) -> np.ndarray:
+    """First page of a TIFF with tifffile: grey (min-is-black/white), RGB (+alpha), palette."""
+    import tifffile
+
+    with tifffile.TiffFile(path) as tf:
+        page = tf.pages[0]
+        arr = page.asarray()
+        kind = page.photometric.name
+        if kind == "MINISWHITE":
+            arr = (~arr) if arr.dtype.kind in "ub" else 1.0 - arr
+        elif kind == "PALETTE":
+            cmap = np.asarray(page.colormap)  # (3, 2^bits) uint16
+            if cmap.max() < 256:  # 8-bit values stored unscaled
+                cmap = cmap.astype(np.uint8)
+            elif np.all(cmap % 256 == 0):  # 8-bit values stored as v·256 (Pillow, many writers)
+                cmap = (cmap // 256).astype(np.uint8)
+            arr = np.moveaxis(cmap[:, arr], 0, -1)
+        elif kind not in ("MINISBLACK", "RGB"):
+            raise UnsupportedImageError(f"image file {str(path)!r}: TIFF photometric {kind} not supported "
+                                        "(expected grey, RGB, RGBA or palette)")
+    return arr
+
+
 def decode_image(path: str | os.PathLike) -> DecodedImage:
     """Read an image file (see the module table) into code values or, for EXR, linear values.
 
@@ -194,10 +218,14 @@ def decode_image(path: str | os.PathLike) -> DecodedImage:
             import imagecodecs
 
             arr = imagecodecs.png_decode(p.read_bytes())
+        elif ext in (".tif", ".tiff"):
+            arr = _read_tiff(p)
         else:
             import imageio.v3 as iio
 
-            arr = iio.imread(p, plugin="tifffile" if ext in (".tif", ".tiff") else "pillow")
+            arr = iio.imread(p, plugin="pillow", mode="RGB")  # grey and CMYK JPEGs converted to RGB by Pillow
+    except ImageFileError:
+        raise
     except PermissionError:
         raise ImageFileError(f"image file {src!r} is not readable (permission denied)") from None
     except Exception as exc:  # readers raise OSError, ValueError, RuntimeError, ... on bad data

@@ -103,3 +103,29 @@ def test_unsupported(tmp_path):
         decode_image(tmp_path)
     with pytest.raises(ImageFileError, match="sample type"):
         load_display_image(np.zeros((4, 4, 3), np.int32), get_lcd())
+
+
+def test_cmyk_jpeg_and_grey_jpeg_become_rgb(tmp_path):
+    from PIL import Image
+
+    Image.fromarray(np.full((8, 8, 3), (255, 0, 0), np.uint8)).convert("CMYK").save(tmp_path / "c.jpg")
+    d = decode_image(tmp_path / "c.jpg")
+    assert d.rgb.shape == (8, 8, 3) and d.alpha is None  # not mistaken for RGBA
+    np.testing.assert_allclose(d.rgb[4, 4], [1, 0, 0], atol=0.05)
+    Image.fromarray(np.full((8, 8), 77, np.uint8)).save(tmp_path / "g.jpg")
+    np.testing.assert_allclose(decode_image(tmp_path / "g.jpg").rgb, 77 / 255, atol=2 / 255)
+
+
+def test_tiff_palette_miniswhite_and_cmyk(tmp_path):
+    import tifffile
+    from PIL import Image
+
+    Image.fromarray(np.array([[0, 255], [128, 0]], np.uint8)).convert("P").save(tmp_path / "pal.tif")
+    d = decode_image(tmp_path / "pal.tif")
+    np.testing.assert_allclose(d.rgb[0, 1], [1, 1, 1], atol=1e-6)
+    np.testing.assert_allclose(d.rgb[0, 0], [0, 0, 0], atol=1e-6)
+    tifffile.imwrite(tmp_path / "mw.tif", np.array([[0, 255]], np.uint8), photometric="miniswhite")
+    np.testing.assert_allclose(decode_image(tmp_path / "mw.tif").rgb[0, :, 0], [1, 0])  # 0 is white
+    tifffile.imwrite(tmp_path / "cmyk.tif", np.zeros((4, 4, 4), np.uint8), photometric="separated")
+    with pytest.raises(UnsupportedImageError, match="SEPARATED"):
+        decode_image(tmp_path / "cmyk.tif")
