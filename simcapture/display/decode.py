@@ -13,7 +13,9 @@ extension              reader                               sample types
 .exr                   :func:`simcapture.io.read_exr`       float (taken as *linear* light, see below)
 =====================  ===================================  ==========================================
 
-(Pillow reduces 16-bit RGB PNGs to 8 bits, hence libpng through imagecodecs for PNG.)
+(Pillow reduces 16-bit RGB PNGs to 8 bits, hence libpng through imagecodecs for PNG.) JPEG EXIF orientation
+is applied. Embedded ICC profiles and PNG gamma chunks are ignored: code values are shown as they are, as the
+PA32UC in its sRGB mode shows an sRGB-encoded file.
 
 Code values are scaled to [0, 1] by the type's full range (``/255``, ``/65535``); float TIFFs are taken
 as code values in [0, 1]. EXR files hold scene/linear-light values: they are returned with
@@ -223,7 +225,8 @@ def decode_image(path: str | os.PathLike) -> DecodedImage:
         else:
             import imageio.v3 as iio
 
-            arr = iio.imread(p, plugin="pillow", mode="RGB")  # grey and CMYK JPEGs converted to RGB by Pillow
+            # grey and CMYK JPEGs converted to RGB by Pillow; EXIF orientation applied (as viewers show it)
+            arr = iio.imread(p, plugin="pillow", mode="RGB", rotate=True)
     except ImageFileError:
         raise
     except PermissionError:

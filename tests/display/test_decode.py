@@ -129,3 +129,16 @@ def test_tiff_palette_miniswhite_and_cmyk(tmp_path):
     tifffile.imwrite(tmp_path / "cmyk.tif", np.zeros((4, 4, 4), np.uint8), photometric="separated")
     with pytest.raises(UnsupportedImageError, match="SEPARATED"):
         decode_image(tmp_path / "cmyk.tif")
+
+
+def test_jpeg_exif_orientation_applied(tmp_path):
+    from PIL import Image
+
+    a = np.zeros((8, 16, 3), np.uint8)
+    a[:, :4] = 255  # white band on the left of the stored pixels
+    exif = Image.Exif()
+    exif[0x0112] = 6  # "rotate 90° CW to display"
+    Image.fromarray(a).save(tmp_path / "o.jpg", exif=exif, quality=100)
+    d = decode_image(tmp_path / "o.jpg")
+    assert d.rgb.shape == (16, 8, 3)
+    assert d.rgb[:4, :, 0].mean() > 0.9 and d.rgb[8:, :, 0].mean() < 0.1  # the band is now on top
