@@ -42,6 +42,13 @@ class TestBands:
         with pytest.raises(ValueError, match="upper edge"):
             Bands(np.array([[500, 400]]))
 
+    def test_arrays_are_read_only(self):
+        b = Bands.from_range(400, 700, count=10)
+        with pytest.raises(ValueError):
+            b.center_nm[0] = 1.0
+        with pytest.raises(ValueError):
+            b.edges_nm[0, 0] = 1.0
+
     def test_subset_and_roundtrip(self):
         b = Bands.from_range(400, 700, count=10).subset([0, 5, 9])
         np.testing.assert_allclose(b.center_nm, [415, 565, 685])

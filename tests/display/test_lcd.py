@@ -88,6 +88,13 @@ class TestEOTF:
         v = np.linspace(0, 1, 257)
         np.testing.assert_allclose(eotf_inverse(eotf(v, m), m), v, atol=1e-12)
 
+    @pytest.mark.parametrize("shape", [(), (7,), (2, 3, 4, 3)])
+    def test_nd_input_keeps_shape(self, shape):
+        v = np.full(shape, 0.5)
+        for m in ("srgb", "gamma2.2"):
+            assert np.shape(eotf(v, m)) == shape and np.shape(eotf_inverse(v, m)) == shape
+        np.testing.assert_allclose(eotf(v, "srgb"), 0.214041140, rtol=1e-8)
+
     def test_errors(self):
         with pytest.raises(ValueError, match="gamma2.2"):
             eotf(0.5, "pq")
