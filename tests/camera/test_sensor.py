@@ -204,3 +204,22 @@ def test_bad_inputs():
         SensorConfig(cfa_pattern="RGBW")
     with pytest.raises(ValueError, match="valid fields"):
         get_sensor(isso=100)
+
+
+def test_mean_and_variance_follow_photon_count():
+    """From irradiance: mean DN − black = K·η·N_p and temporal variance = K²·η·N_p + dark variance."""
+    cfg = get_sensor()
+    K = cfg.conversion_gain_dn_per_e
+    b = Bands.from_range(540, 560, count=1)
+    eta_g = sensor_band_qe(b, cfg)[0, 1]
+    rng = np.random.default_rng(11)
+    for E in (2e-5, 2e-4, 1.5e-3):
+        Np = photons_per_pixel(np.full((1, 1, 1), E), b, cfg.pixel_pitch_um, cfg.exposure_s)[0, 0, 0]
+        cube = np.full((1, 256, 256), E)
+        a = compute_raw(cube, b, cfg, rng).raw_dn.astype(np.float64)[0::2, 1::2]  # green pixels of RGGB
+        c = compute_raw(cube, b, cfg, rng).raw_dn.astype(np.float64)[0::2, 1::2]
+        mean = 0.5 * (a.mean() + c.mean()) - cfg.black_level_dn
+        var = np.var(a - c) / 2
+        mu_e = eta_g * Np + cfg.dark_current_e_per_s * cfg.exposure_s
+        assert mean == pytest.approx(K * mu_e, rel=5e-3)
+        assert var == pytest.approx(K**2 * (mu_e + cfg.read_noise_e**2) + 1 / 12, rel=0.04)
