@@ -77,6 +77,9 @@ __all__ = [
     "primaries_band_radiance",
     "black_band_radiance",
     "spectral_radiance",
+    "radiance_from_linear",
+    "subpixel_linear_rgb",
+    "SUBPIXEL_LAYOUTS",
     "FIT_METHODS",
     "WHITE_POINTS_XY",
 ]
@@ -86,6 +89,10 @@ K_M_LM_PER_W = 683.0
 
 #: Fit policies of an image onto the shown grid.
 FIT_METHODS = ("contain", "stretch", "cover")
+
+#: Sub-pixel layouts: ``"none"`` (each pixel a uniform emitter) or ``"rgb_stripe"`` (vertical R, G, B stripes of
+#: a third of the pitch, left to right as the viewer sees them: the usual IPS layout, assumed for the PA32UC).
+SUBPIXEL_LAYOUTS = ("none", "rgb_stripe")
 
 #: CIE 1931 2° chromaticities of white points that ``LCDConfig.white_point`` accepts.
 WHITE_POINTS_XY = {"D65": (0.3127, 0.3290), "D50": (0.3457, 0.3585)}
@@ -119,6 +126,9 @@ class LCDConfig:
     white_point : str or None
         Calibrate channel gains so the white has this chromaticity (``"D65"``, ``"D50"``), or None for
         the primaries' native white.
+    subpixel_layout : {"none", "rgb_stripe"}
+        Informational default for :func:`subpixel_linear_rgb` (the renderer decides whether to resolve
+        sub-pixels; they matter only where the lens resolves a third of a panel pixel).
     """
 
     name: str = "asus_pa32uc"
@@ -132,6 +142,7 @@ class LCDConfig:
     white_luminance_cd_m2: float = 80.0
     contrast_ratio: float = 1000.0
     white_point: str | None = "D65"
+    subpixel_layout: str = "none"
 
     def __post_init__(self):
         def _res(field, v, allow_none=False):
@@ -160,6 +171,8 @@ class LCDConfig:
         if not (isinstance(self.contrast_ratio, (int, float)) and self.contrast_ratio > 1
                 and math.isfinite(self.contrast_ratio)):
             raise ValueError(f"LCDConfig.contrast_ratio: expected a finite number > 1, got {self.contrast_ratio!r}")
+        if self.subpixel_layout not in SUBPIXEL_LAYOUTS:
+            raise ValueError(f"LCDConfig.subpixel_layout: {self.subpixel_layout!r} not one of {SUBPIXEL_LAYOUTS}")
         if self.fit not in FIT_METHODS:
             raise ValueError(f"LCDConfig.fit: {self.fit!r} not one of {FIT_METHODS}")
         _eotf._method(self.eotf)  # raises ValueError listing valid names
@@ -454,12 +467,44 @@ def spectral_radiance(image, bands: Bands, config: LCDConfig, *, dtype=np.float3
     code = np.asarray(image)
     if code.ndim != 3 or code.shape[2] != 3:
         raise ValueError(f"spectral_radiance: image must be (H, W, 3) code values, got shape {code.shape}")
-    lin = linear_rgb(code, config)
+    return radiance_from_linear(linear_rgb(code, config), bands, config, dtype=dtype)
+
+
+def radiance_from_linear(linear, bands: Bands, config: LCDConfig, *, dtype=np.float32) -> np.ndarray:
+    """``(B, H, W)`` radiance from linear drive ``(H, W, 3)`` (>= 0; values > 1 allowed, e.g. sub-pixel
+    stripes from :func:`subpixel_linear_rgb`): ``black_b + Σ_c drive_c · P_{b,c}``."""
+    lin = np.asarray(linear, dtype=np.float64)
+    if lin.ndim != 3 or lin.shape[2] != 3:
+        raise ValueError(f"radiance_from_linear: linear drive must be (H, W, 3), got shape {lin.shape}")
+    if lin.size and (not np.all(np.isfinite(lin)) or lin.min() < 0):
+        raise ValueError("radiance_from_linear: linear drive must be finite and >= 0")
     P = primaries_band_radiance(bands, config)  # (B, 3)
     k = black_band_radiance(bands, config)  # (B,)
-    out = np.empty((len(bands),) + code.shape[:2], dtype=dtype)
+    out = np.empty((len(bands),) + lin.shape[:2], dtype=dtype)
     for b in range(len(bands)):  # one band at a time keeps the float64 temporaries at (H, W)
         out[b] = k[b] + lin @ P[b]
+    return out
+
+
+def subpixel_linear_rgb(linear, config: LCDConfig, layout: str | None = None) -> np.ndarray:
+    """Resolve each pixel into its sub-pixels: ``(H, W, 3)`` -> ``(H, 3W, 3)`` for ``"rgb_stripe"``.
+
+    Stripe j (0 R, 1 G, 2 B) of pixel x carries ``3 · drive_j`` of its own primary only, so the radiance averaged
+    over a pixel is unchanged (energy conserved); texels are then ``pitch/3`` wide. ``"none"`` returns the
+    input. ``layout`` defaults to ``config.subpixel_layout``.
+    """
+    layout = config.subpixel_layout if layout is None else layout
+    if layout not in SUBPIXEL_LAYOUTS:
+        raise ValueError(f"subpixel_linear_rgb: layout {layout!r} not one of {SUBPIXEL_LAYOUTS}")
+    lin = np.asarray(linear, dtype=np.float64)
+    if lin.ndim != 3 or lin.shape[2] != 3:
+        raise ValueError(f"subpixel_linear_rgb: expected (H, W, 3) linear drive, got shape {lin.shape}")
+    if layout == "none":
+        return lin
+    h, w, _ = lin.shape
+    out = np.zeros((h, 3 * w, 3), np.float64)
+    for j in range(3):
+        out[:, j::3, j] = 3.0 * lin[..., j]
     return out
 
 

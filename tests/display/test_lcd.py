@@ -205,3 +205,24 @@ def test_user_primaries_csv(tmp_path):
     s2 = display_spectra(get_lcd(primaries=str(p)))
     # same shapes -> identical calibrated spectra (the absolute scale of the file does not matter)
     np.testing.assert_allclose(s2.white, s.white, rtol=1e-9)
+
+
+def test_subpixel_stripes_conserve_radiance():
+    from simcapture.display import radiance_from_linear, subpixel_linear_rgb
+
+    lcd = get_lcd(subpixel_layout="rgb_stripe")
+    b = get_bands("visible_30nm")
+    lin = np.random.default_rng(4).random((3, 5, 3))
+    sub = subpixel_linear_rgb(lin, lcd)
+    assert sub.shape == (3, 15, 3)
+    assert np.all(sub[:, 0::3, 1:] == 0) and np.all(sub[:, 1::3, [0, 2]] == 0)  # each stripe one primary
+    L_px = radiance_from_linear(lin, b, lcd, dtype=np.float64)
+    L_sub = radiance_from_linear(sub, b, lcd, dtype=np.float64)
+    np.testing.assert_allclose(L_sub.reshape(len(b), 3, 5, 3).mean(axis=3), L_px, rtol=1e-12)
+    # a green pixel is dark in its red and blue stripes (only the black level there)
+    g = subpixel_linear_rgb(np.array([[[0.0, 1.0, 0.0]]]), lcd)
+    Lg = radiance_from_linear(g, b, lcd, dtype=np.float64)
+    np.testing.assert_allclose(Lg[:, 0, 0], black_band_radiance(b, lcd))
+    assert np.array_equal(subpixel_linear_rgb(lin, get_lcd()), lin)  # layout "none"
+    with pytest.raises(ValueError, match="subpixel_layout"):
+        get_lcd(subpixel_layout="pentile")
