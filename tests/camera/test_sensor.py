@@ -223,3 +223,13 @@ def test_mean_and_variance_follow_photon_count():
         mu_e = eta_g * Np + cfg.dark_current_e_per_s * cfg.exposure_s
         assert mean == pytest.approx(K * mu_e, rel=5e-3)
         assert var == pytest.approx(K**2 * (mu_e + cfg.read_noise_e**2) + 1 / 12, rel=0.04)
+
+
+def test_camera_package_imports_no_mitsuba():
+    """The numpy stages must stay importable without Mitsuba (the filmplane plugin is imported explicitly)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, simcapture.camera, simcapture.camera.isp, simcapture.display, simcapture.spectral; "
+            "bad = [m for m in ('mitsuba', 'drjit') if m in sys.modules]; assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
