@@ -175,6 +175,16 @@ class SensorConfig:
             raise ValueError(f"SensorConfig: unknown field(s) {bad}; valid fields: {sorted(valid)}")
         return dataclasses.replace(self, **changes)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "SensorConfig":
+        """Inverse of :meth:`to_dict` (derived entries are ignored, unknown keys rejected)."""
+        valid = {f.name for f in dataclasses.fields(cls)}
+        derived = ("conversion_gain_dn_per_e", "read_noise_e", "adc_saturation_e")
+        bad = sorted(set(d) - valid - set(derived))
+        if bad:
+            raise ValueError(f"SensorConfig.from_dict: unknown field(s) {bad}; valid fields: {sorted(valid)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in valid})
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.update(conversion_gain_dn_per_e=self.conversion_gain_dn_per_e, read_noise_e=self.read_noise_e,

@@ -226,6 +226,16 @@ class LCDConfig:
             raise ValueError(f"LCDConfig: unknown field(s) {bad}; valid fields: {sorted(valid)}")
         return dataclasses.replace(self, **changes)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "LCDConfig":
+        """Inverse of :meth:`to_dict` (derived entries are ignored, unknown keys rejected)."""
+        valid = {f.name for f in dataclasses.fields(cls)}
+        derived = ("pixel_pitch_mm", "shown_size_mm", "black_luminance_cd_m2")
+        bad = sorted(set(d) - valid - set(derived))
+        if bad:
+            raise ValueError(f"LCDConfig.from_dict: unknown field(s) {bad}; valid fields: {sorted(valid)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in valid})
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.update(pixel_pitch_mm=self.pixel_pitch_mm, shown_size_mm=self.shown_size_mm,

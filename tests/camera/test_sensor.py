@@ -233,3 +233,12 @@ def test_camera_package_imports_no_mitsuba():
     code = ("import sys, simcapture.camera, simcapture.camera.isp, simcapture.display, simcapture.spectral; "
             "bad = [m for m in ('mitsuba', 'drjit') if m in sys.modules]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_sensor_config_dict_roundtrip():
+    import json
+
+    cfg = get_sensor(iso=800, exposure_s=0.01)
+    assert SensorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match="unknown field"):
+        SensorConfig.from_dict({"gain": 1})

@@ -226,3 +226,12 @@ def test_subpixel_stripes_conserve_radiance():
     assert np.array_equal(subpixel_linear_rgb(lin, get_lcd()), lin)  # layout "none"
     with pytest.raises(ValueError, match="subpixel_layout"):
         get_lcd(subpixel_layout="pentile")
+
+
+def test_config_dict_roundtrip():
+    import json
+
+    lcd = get_lcd(texture_resolution_px=(810, 540), eotf="gamma2.2")
+    assert LCDConfig.from_dict(json.loads(json.dumps(lcd.to_dict()))) == lcd
+    with pytest.raises(ValueError, match="unknown field"):
+        LCDConfig.from_dict({"gamma": 2.2})
