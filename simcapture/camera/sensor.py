@@ -100,7 +100,7 @@ class SensorConfig:
     # Read noise, two-component model (see module docstring). Assumed σ_pre = 2.5 e- and σ_post = 1.6 DN,
     # the magnitudes Claff's fits give for Sony Exmor sensors without dual conversion gain (his A7R II fit:
     # 2.9-3.1 e- pixel-side, 1.2 DN downstream). Gives 5.7 e- at ISO 100 ("a few e- at base ISO") and
-    # 2.6 e- at ISO 3200.
+    # 2.5 e- at ISO 3200.
     read_noise_pre_e: float = 2.5
     read_noise_post_dn: float = 1.6
     # Dark current at ~25 °C, e-/s/pixel. Assumed 0.2 e-/s (typical of DSLR CMOS; 0.007 e- at 1/30 s).

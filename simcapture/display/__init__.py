@@ -7,7 +7,7 @@ Typical use (pure numpy)::
     lcd = get_lcd("asus_pa32uc")                        # 3840x2160 32", image shown 3240x2160 centred
     code = load_display_image("photo.png", lcd)         # (2160, 3240, 3) code values in [0, 1]
     L = spectral_radiance(code, DEFAULT_BANDS, lcd)     # (B, 2160, 3240) W·sr⁻¹·m⁻²·nm⁻¹
-    lcd.shown_size_mm                                   # (597.7, 398.4) physical size of the image
+    lcd.shown_size_mm                                   # (597.7, 398.5) physical size of the image
 
 See :mod:`simcapture.display.lcd` for the physics, defaults and their sources.
 """

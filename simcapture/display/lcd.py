@@ -23,12 +23,14 @@ Outline
 5. **Bands**: :func:`primaries_band_radiance` returns band averages (:func:`simcapture.spectral.band_average`)
    in W·sr⁻¹·m⁻²·nm⁻¹ per unit linear drive; :func:`spectral_radiance` the ``(B, H, W)`` radiance cube.
 
-Assumptions stated: the panel is Lambertian over the small angles the lens subtends (±0.6° at 1.2 m), has
-no crosstalk between channels, and shows linear RGB on its native primaries (no gamut mapping).
+Assumptions stated: the panel is Lambertian (the renderer's area emitter); the lens aperture subtends only
+±0.6° at 1.2 m, but the panel's edges are seen ~14° off its normal, where a real IPS panel is a few % dimmer
+(not modelled: the PA32UC's angular profile is not published). No crosstalk between channels; linear RGB is
+shown on the native primaries (no gamut mapping).
 
 Defaults of the ``asus_pa32uc`` preset and their sources
 ----------------------------------------------------------
-- 3840x2160 on a 32" (812.8 mm) 16:9 diagonal, square pixels: pitch 812.8 / hypot(3840, 2160) = 0.18446 mm
+- 3840x2160 on a 32" (812.8 mm) 16:9 diagonal, square pixels: pitch 812.8 / hypot(3840, 2160) = 0.18448 mm
   (ASUS spec sheet: 0.1845 mm).
 - Shown image 3240x2160 (paper), centred; other aspect ratios are scaled to fit inside it preserving
   aspect and letterboxed with black (``fit="contain"``; ``"stretch"`` and ``"cover"`` are options).
