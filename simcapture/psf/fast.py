@@ -3,8 +3,10 @@ r"""Fast image formation (``--method fast``): display radiance -> film irradianc
 Outline (per band ``b``)
 ------------------------
 1. **PSF map** (:func:`simcapture.psf.maps.compute_psf_map`): PSFs traced at ``n_rings`` display
-   heights whose centroids land on equally spaced film radii from the axis to the corner of the
-   padded film; a cheap pilot trace (4096 rays per field) places them and estimates the support.
+   heights whose centroids land on equally spaced film radii from the axis to where the display's
+   image ends (its corner, or the padded film's corner if the display overfills the film); a cheap
+   pilot trace (1024 rays per field) gives the distortion that places them. The film grid is padded
+   (by up to the kernel half-width) only where the display's image reaches beyond the film.
 2. **Source on the film grid**: every (padded) film pixel centre ``x_f`` is mapped back through the
    traced distortion to the display, ``x_d = g⁻¹(|x_f|) x_f/|x_f|`` (same azimuth: the read-out is
    upright), the display radiance is sampled there (bilinear; anti-aliased first when display pixels
@@ -140,7 +142,8 @@ class FastSettings:
 class FastRenderer:
     """PSF-map image formation for one lens, focus, display distance, film grid and band set.
 
-    Built once (PSF map + one prepared operator per band); :meth:`render_bands` is then cheap.
+    Built once (pilot trace at construction; PSF map + one prepared operator per band when the panel
+    is first known); :meth:`render_bands` is then cheap.
 
     Parameters
     ----------
@@ -154,97 +157,135 @@ class FastRenderer:
         (B,) one wavelength per band: the wavelength the traced path uses for the lens IOR.
     settings
         :class:`FastSettings`.
+    panel
+        Optional :class:`PanelGeometry`: prepare now (else on the first :meth:`render_bands`). PSFs
+        are traced only where the display can put light: up to the film radius of the panel's corner.
     tracer
         Optional ray tracer override (tests).
     """
 
     def __init__(self, lens, *, sensor_z_mm: float, object_distance_mm: float, film: FilmGrid,
-                 wavelengths_nm, settings: FastSettings | None = None, tracer=None):
+                 wavelengths_nm, settings: FastSettings | None = None, panel: PanelGeometry | None = None,
+                 tracer=None):
         t0 = time.perf_counter()
         self.lens = lens
         self.film = film
         self.settings = settings or FastSettings()
         self.sensor_z_mm = float(sensor_z_mm)
         self.object_distance_mm = float(object_distance_mm)
-        lam = np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64))
-        s = self.settings
-        p = film.pitch_mm
-        mid = float(lam[lam.size // 2])
-        kw = dict(sensor_z_mm=sensor_z_mm, object_distance_mm=object_distance_mm, tracer=tracer, seed=s.seed)
-        # pilot 0: axial magnification; pilot 1: distortion + support up to beyond the film corner
+        self.wavelengths_nm = np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64))
+        self._tracer = tracer
+        mid = float(self.wavelengths_nm[self.wavelengths_nm.size // 2])
+        kw = self._kw()
+        # pilot 0: axial magnification; pilot 1: distortion out to well beyond the film corner
         pil0 = compute_psf_map(lens, field_heights_mm=[1.0], wavelengths_nm=[mid], rays_per_psf=1024, **kw)
         m0 = float(pil0.axial_magnification[0])
         if not m0 > 0:
             raise PSFMapError(f"the lens forms no image at sensor_z_mm = {sensor_z_mm} (magnification {m0})")
+        self.axial_magnification = m0
+        r_film = film.corner_radius_px * film.pitch_mm
+        self._pilot = compute_psf_map(lens, field_heights_mm=np.linspace(0, 1.6 * r_film / m0, 9)[1:],
+                                      wavelengths_nm=[mid], rays_per_psf=1024, **kw)
+        self._panel_key = None
+        self.info = {"pilot_s": time.perf_counter() - t0, "axial_magnification": m0,
+                     "settings": asdict(self.settings)}
+        if panel is not None:
+            self.prepare(panel)
+
+    def _kw(self):
+        return dict(sensor_z_mm=self.sensor_z_mm, object_distance_mm=self.object_distance_mm,
+                    tracer=self._tracer, seed=self.settings.seed)
+
+    def _g(self, h_mm):
+        return float(self._pilot.film_radius_mm(0, h_mm))
+
+    def prepare(self, panel: PanelGeometry) -> None:
+        """Trace the PSF map and build the per-band operators for sources within ``panel``."""
+        key = (panel.width_mm, panel.height_mm, panel.center_x_mm, panel.center_y_mm)
+        if key == self._panel_key:
+            return
+        t0 = time.perf_counter()
+        s, film, lam = self.settings, self.film, self.wavelengths_nm
+        p = film.pitch_mm
+        hx = abs(panel.center_x_mm) + panel.width_mm / 2
+        hy = abs(panel.center_y_mm) + panel.height_mm / 2
+        hc = math.hypot(hx, hy)
+        h_pilot_max = float(self._pilot.field_heights_mm[-1])
+        g_max = self._g(min(hc, h_pilot_max))
+        # film extent of the display's image (barrel or pincushion: bound by the edge and the corner)
+        ext_x = max(self._g(min(hx, h_pilot_max)), g_max * hx / hc) / p
+        ext_y = max(self._g(min(hy, h_pilot_max)), g_max * hy / hc) / p
         r_film = film.corner_radius_px * p
-        pil1 = compute_psf_map(lens, field_heights_mm=np.linspace(0, 1.6 * r_film / m0, 9)[1:],
-                               wavelengths_nm=[mid], rays_per_psf=4096, **kw)
-        half = int(pil1.support_half_px(pixel_pitch_um=film.pixel_pitch_um, energy=s.support_energy).max())
-        if s.max_half_px is not None:
-            half = min(half, int(s.max_half_px))
-        r_need_px = math.hypot(film.width_px / 2 + half, film.height_px / 2 + half)
-        radii_mm = np.linspace(0.0, r_need_px * p, s.n_rings)
-        heights = np.concatenate([[0.0], pil1.display_height_mm(0, radii_mm[1:])]) if r_need_px * p <= \
-            float(pil1.film_radius_mm(0, pil1.field_heights_mm[-1] * 1.5)) else None
-        if heights is None:
-            raise PSFMapError(f"the padded film (corner {r_need_px * p:.3g} mm) lies beyond the field the pilot "
-                              "trace could map: the lens' field is too small for this film")
-        self.psf_map: PSFMap = compute_psf_map(lens, field_heights_mm=heights[1:], wavelengths_nm=lam,
-                                               rays_per_psf=s.rays_per_psf, **kw)
+
+        def trace_map(r_max_mm):
+            radii = np.linspace(0.0, r_max_mm, s.n_rings)
+            heights = self._pilot.display_height_mm(0, radii[1:])
+            return compute_psf_map(self.lens, field_heights_mm=heights, wavelengths_nm=lam,
+                                   rays_per_psf=s.rays_per_psf, **self._kw())
+
+        def support(m):
+            half = int(m.support_half_px(pixel_pitch_um=film.pixel_pitch_um, energy=s.support_energy).max())
+            cap = s.max_half_px if s.max_half_px is not None else int(math.ceil(2 * film.corner_radius_px))
+            return min(half, int(cap))
+
+        m = trace_map(min(g_max, r_film))
+        half = support(m)
+        pad = int(min(half, max(0, math.ceil(ext_x - film.width_px / 2), math.ceil(ext_y - film.height_px / 2))))
+        if pad > 0 and g_max > r_film:
+            # the display's image reaches beyond the film: sources in the padding need PSFs too
+            r_pad = math.hypot(film.width_px / 2 + pad, film.height_px / 2 + pad) * p
+            m = trace_map(min(g_max, r_pad))
+            half = support(m)
+            pad = min(pad, half)
+        self.psf_map: PSFMap = m
         t_map = time.perf_counter() - t0
-        # final support from the full map (capped); one half-width for all bands
-        sup = self.psf_map.support_half_px(pixel_pitch_um=film.pixel_pitch_um, energy=s.support_energy)
-        half = int(sup.max())
-        if s.max_half_px is not None:
-            half = min(half, int(s.max_half_px))
-        self.half_px = half
-        self.pad_px = half
-        self.shape_padded = (film.height_px + 2 * half, film.width_px + 2 * half)
+        self.half_px, self.pad_px = half, pad
+        self.shape_padded = (film.height_px + 2 * pad, film.width_px + 2 * pad)
         self.center_padded = ((self.shape_padded[1] - 1) / 2, (self.shape_padded[0] - 1) / 2)
         self.operators: list[LowRankSVPSF] = []
-        self.captured_energy = np.zeros((lam.size, self.psf_map.n_fields))
-        self._src_coords: list[tuple[np.ndarray, np.ndarray]] = []
+        self.captured_energy = np.zeros((lam.size, m.n_fields))
+        self._src_coords = []
         rad_px, phi = pixel_polar(self.shape_padded, self.center_padded)
+        h_last = float(m.field_heights_mm[-1])
         for b in range(lam.size):
             t1 = time.perf_counter()
-            ring_px = np.concatenate([[0.0], self.psf_map.image_heights_mm[b, 1:] / p])
+            ring_px = np.concatenate([[0.0], m.image_heights_mm[b, 1:] / p])
             if np.any(np.diff(ring_px) <= 0):
                 raise PSFMapError(f"traced image heights of band {b} are not increasing: {ring_px.tolist()}")
             arc = s.arc_spacing_px or float(np.mean(np.diff(ring_px)))
             nodes = polar_nodes(ring_px, arc)
-            kern = np.stack([self.psf_map.kernel(b, int(i), pixel_pitch_um=film.pixel_pitch_um, half_px=half,
-                                                 angle_rad=float(a))
+            kern = np.stack([m.kernel(b, int(i), pixel_pitch_um=film.pixel_pitch_um, half_px=half, angle_rad=float(a))
                              for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
-            for f in range(self.psf_map.n_fields):
+            for f in range(m.n_fields):
                 self.captured_energy[b, f] = float(kern[nodes.first_node(f)].sum())
             w = node_weights(nodes, self.shape_padded, self.center_padded)
             op = low_rank_operator(kern, w, self.shape_padded, rel_tol=s.rank_tol, max_rank=s.max_rank)
             op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1)
             self.operators.append(op)
-            # source geometry: display height of each padded film pixel (extrapolated linearly
-            # beyond the outermost traced field) and P/J there
+            # source geometry: display height of each padded film pixel (inverse distortion of this
+            # band, extended linearly beyond the outermost traced field) and P/J there
             r_mm = rad_px * p
-            g_tab_h = np.linspace(0.0, float(heights[-1]) * 1.2, 2049)
-            g_tab = self.psf_map.film_radius_mm(b, g_tab_h)
-            h_src = np.interp(r_mm, g_tab, g_tab_h)
-            beyond = r_mm > g_tab[-1]
-            slope = (g_tab_h[-1] - g_tab_h[-2]) / (g_tab[-1] - g_tab[-2])
-            h_src = np.where(beyond, g_tab_h[-1] + (r_mm - g_tab[-1]) * slope, h_src)
-            factor = self.psf_map.irradiance_per_radiance_sr(b, np.minimum(h_src, float(heights[-1])))
+            tab_h = np.linspace(0.0, h_last, 2049)
+            tab_g = m.film_radius_mm(b, tab_h)
+            slope = (tab_h[-1] - tab_h[-2]) / (tab_g[-1] - tab_g[-2])
+            h_src = np.where(r_mm > tab_g[-1], tab_h[-1] + (r_mm - tab_g[-1]) * slope, np.interp(r_mm, tab_g, tab_h))
+            factor = m.irradiance_per_radiance_sr(b, np.minimum(h_src, h_last))
             self._src_coords.append((h_src, factor))
         self._phi = phi
-        self.info = {"psf_map_s": t_map, "setup_s": time.perf_counter() - t0, "half_px": half,
-                     "ranks": [op.rank for op in self.operators],
-                     "rank_residuals": [op.rel_residual for op in self.operators],
-                     "n_nodes": [op.n_nodes for op in self.operators],
-                     "captured_energy_min": float(self.captured_energy.min()),
-                     "settings": asdict(self.settings),
-                     "axial_magnification": float(m0)}
+        self._panel_key = key
+        self.info.update({"psf_map_s": t_map, "prepare_s": time.perf_counter() - t0, "half_px": half,
+                          "pad_px": pad, "ranks": [op.rank for op in self.operators],
+                          "rank_residuals": [op.rel_residual for op in self.operators],
+                          "n_nodes": [op.n_nodes for op in self.operators],
+                          "field_heights_mm": m.field_heights_mm.tolist(),
+                          "captured_energy_min": float(self.captured_energy.min()),
+                          "rays_traced": m.info["rays_traced"]})
 
     # ------------------------------------------------------------------------------------------
     def source(self, band: int, radiance: np.ndarray, panel: PanelGeometry, *,
                background_radiance: float = 0.0) -> np.ndarray:
         """Step 2: the display radiance mapped onto the padded film grid, times ``P/J`` (W·m⁻²·nm⁻¹)."""
+        self.prepare(panel)
         rad = np.asarray(radiance, dtype=np.float64)
         if rad.ndim != 2:
             raise ValueError(f"radiance: expected one band (h, w), got shape {rad.shape}")
@@ -255,7 +296,7 @@ class FastRenderer:
         ph = panel.height_mm / hd
         h_src, factor = self._src_coords[band]
         if self.settings.antialias:
-            foot_px = min(pw, ph) * self.info["axial_magnification"] / self.film.pitch_mm
+            foot_px = min(pw, ph) * self.axial_magnification / self.film.pitch_mm
             if foot_px < 1.0:
                 rad = ndimage.gaussian_filter(rad, sigma=max(0.0, (1.0 / foot_px - 1.0) / 2.0), mode="nearest")
         x_mm = h_src * np.cos(self._phi) - panel.center_x_mm
@@ -276,6 +317,7 @@ class FastRenderer:
         Returns the irradiance and an info dict (timings, negative-energy fraction).
         """
         t0 = time.perf_counter()
+        self.prepare(panel)
         bands = np.asarray(radiance_bands)
         nb = len(self.operators)
         if bands.ndim != 3 or bands.shape[0] != nb:
@@ -301,6 +343,6 @@ def render_bands(lens, *, sensor_z_mm: float, object_distance_mm: float, film: F
                  background_radiance=0.0) -> tuple[np.ndarray, dict]:
     """One-shot fast image formation (builds a :class:`FastRenderer`; reuse one for many images)."""
     fr = FastRenderer(lens, sensor_z_mm=sensor_z_mm, object_distance_mm=object_distance_mm, film=film,
-                      wavelengths_nm=wavelengths_nm, settings=settings)
+                      wavelengths_nm=wavelengths_nm, settings=settings, panel=panel)
     img, info = fr.render_bands(radiance_bands, panel, background_radiance=background_radiance)
     return img, {**fr.info, **info}

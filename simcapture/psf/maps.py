@@ -16,10 +16,17 @@ and the sampling disc are perpendicular to the axis, so ``cos θ_display = cos �
 sampled uniformly and stratified (jittered ``n x n`` strata, Shirley-Chiu concentric map), so
 ``P ~ (A/N) Σ T cos²θ/ρ²`` and each ray's share of it is its PSF weight. The **PSF** is the
 distribution of the rays' hits on the film plane, normalised to unit total weight; it is stored as
-ray offsets from its energy centroid, in the radial (outward) and tangential directions, so the map
+ray offsets from a reference point (default: the chief ray), in the radial (outward) and tangential
+directions, so the map
 is independent of the pixel grid and a PSF at any azimuth is an exact rotation of its hits (no
 resampling blur). ``P`` (and hence the relative illumination) is kept separately, as is the
-**distortion** ``g(h)``: the film radius of the centroid.
+**distortion** ``g(h)``: the film radius of the PSF's reference point (the chief ray by default;
+any smooth reference works, because the kernels are stored relative to it).
+
+The aberration-free ``ideal`` lens (a tangent map) violates the sine condition and so does not
+conserve étendue: object-side power and film-side radiance transport disagree by
+``(cos θ'/cos θ)⁴`` per ray (6.6 % on axis at f/1.9). The traced path transports radiance from the
+film, so for ``kind == "ideal"`` each ray carries that factor and both paths agree.
 
 The film irradiance of an extended display then is (see :mod:`simcapture.psf.fast`)
 
@@ -117,10 +124,10 @@ class PSFMap:
     sensor_z_mm, object_distance_mm : film plane z and display distance (display at z = -d).
     wavelengths_nm : (B,) the band wavelengths the PSFs were traced at.
     field_heights_mm : (F,) display heights of the traced fields (first is 0, the axis).
-    image_heights_mm : (B, F) film radius of each PSF's energy centroid (distortion ``g(h)``).
+    image_heights_mm : (B, F) film radius of each PSF's reference point (distortion ``g(h)``).
     axial_magnification : (B,) ``g'(0)`` (film mm per display mm), from a near-axis field.
     throughput_sr : (B, F) transmitted projected solid angle ``P(h)`` [sr].
-    radial_mm, tangential_mm : (B, F, N) float32 ray offsets from the centroid on the film.
+    radial_mm, tangential_mm : (B, F, N) float32 ray offsets from the reference point on the film.
     weight : (B, F, N) float32 ray weights, each (b, f) summing to 1 (rays that reach the film).
     n_traced, n_alive, n_tir, n_clipped : (B, F) ray counts.
     info : timings and settings.
@@ -169,7 +176,7 @@ class PSFMap:
         return CubicSpline(u, q, bc_type="natural", extrapolate=True)
 
     def film_radius_mm(self, band: int, height_mm) -> np.ndarray:
-        """Distortion ``g(h)``: film radius (mm) of the PSF centroid of a display point at ``h``."""
+        """Distortion ``g(h)``: film radius (mm) of the PSF reference point of a display point at ``h``."""
         self._check(band)
         h = np.asarray(height_mm, dtype=np.float64)
         return self._q_spline(band)(h * h) * h
@@ -186,19 +193,22 @@ class PSFMap:
         return g_prime * q
 
     def display_height_mm(self, band: int, film_radius_mm) -> np.ndarray:
-        """Inverse distortion: display height (mm) whose centroid lands at ``film_radius_mm``."""
+        """Inverse distortion: display height (mm) whose reference point lands at ``film_radius_mm``.
+
+        Tabulated up to the outermost traced field; beyond it, continued linearly with the end slope
+        (a stated extrapolation; :class:`~simcapture.psf.fast.FastRenderer` traces fields that cover the
+        display, so it only uses this for sources in the padding).
+        """
         self._check(band)
-        hmax = float(self.field_heights_mm[-1])
-        hh = np.linspace(0.0, hmax * 1.5 if hmax > 0 else 1.0, 4097)
+        hmax = float(self.field_heights_mm[-1]) if self.n_fields > 1 else 1.0
+        hh = np.linspace(0.0, hmax, 4097)
         gg = self.film_radius_mm(band, hh)
         if np.any(np.diff(gg) <= 0):
             raise PSFMapError(f"distortion g(h) of band {band} is not monotonic up to h = {hh[-1]:.3g} mm: "
                               "the map cannot be inverted (trace more fields or reduce the field)")
         r = np.asarray(film_radius_mm, dtype=np.float64)
-        if np.any(r > gg[-1]):
-            raise PSFMapError(f"film radius {float(r.max()):.4g} mm lies beyond the PSF map's field "
-                              f"(g({hh[-1]:.4g} mm) = {gg[-1]:.4g} mm): trace fields up to a larger height")
-        return np.interp(r, gg, hh)
+        slope = (hh[-1] - hh[-2]) / (gg[-1] - gg[-2])
+        return np.where(r > gg[-1], hh[-1] + (r - gg[-1]) * slope, np.interp(r, gg, hh))
 
     def throughput(self, band: int, height_mm) -> np.ndarray:
         """``P(h)`` [sr] interpolated (cubic spline in ``h²``)."""
@@ -222,7 +232,7 @@ class PSFMap:
                angle_rad: float = 0.0, mirror: bool = True) -> np.ndarray:
         """PSF ``fld`` of ``band`` as a ``(2R+1)²`` kernel, its radial axis turned to ``angle_rad``.
 
-        The kernel is centred on the energy centroid; its sum is the energy captured by the support.
+        The kernel is centred on the reference point; its sum is the energy captured by the support.
         """
         self._check(band, fld)
         if not (np.isfinite(pixel_pitch_um) and pixel_pitch_um > 0):
@@ -240,12 +250,21 @@ class PSFMap:
             w = np.concatenate([w, w]) * 0.5
         return splat_bilinear(u * c - v * s, u * s + v * c, w, int(half_px))
 
-    def encircled_energy(self, band: int, fld: int, radius_px, *, pixel_pitch_um: float) -> np.ndarray:
-        """Fraction of the PSF's energy within ``radius_px`` of its centroid (exact, from the rays)."""
+    def encircled_energy(self, band: int, fld: int, radius_px, *, pixel_pitch_um: float,
+                         center: str = "centroid") -> np.ndarray:
+        """Fraction of the PSF's energy within ``radius_px`` of its energy centroid (exact, from the rays).
+
+        ``center="reference"`` measures from the reference point (chief ray) instead.
+        """
         self._check(band, fld)
+        if center not in ("centroid", "reference"):
+            raise ValueError(f"center must be 'centroid' or 'reference', got {center!r}")
         p = pixel_pitch_um * 1e-3
-        d = np.hypot(self.radial_mm[band, fld], self.tangential_mm[band, fld]).astype(np.float64) / p
         w = self.weight[band, fld].astype(np.float64)
+        u = self.radial_mm[band, fld].astype(np.float64)
+        if center == "centroid":
+            u = u - np.sum(w * u) / np.sum(w)   # tangential centroid is 0 by mirror symmetry
+        d = np.hypot(u, self.tangential_mm[band, fld].astype(np.float64)) / p
         order = np.argsort(d)
         cw = np.cumsum(w[order])
         idx = np.searchsorted(d[order], np.asarray(radius_px, dtype=np.float64), side="right")
@@ -316,7 +335,7 @@ def _trace(lens, origins, directions, wavelength_nm):
 def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, field_heights_mm,
                     wavelengths_nm, rays_per_psf: int = 65536, seed: int = 0,
                     entrance_z_mm: float = 0.0, entrance_radius_mm: float | None = None,
-                    tracer=None) -> PSFMap:
+                    tracer=None, reference: str = "chief") -> PSFMap:
     """Forward-trace a radial line of PSFs for each wavelength.
 
     Parameters
@@ -340,6 +359,11 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     tracer
         ``tracer(lens, origins_mm, directions, wavelength_nm) -> TraceResult``; default
         :func:`simcapture.optics.trace.trace_rays`.
+    reference
+        The point each PSF is centred on and whose film radius is the distortion ``g(h)``:
+        ``"chief"`` (default: the ray to the stop centre, exact and smooth in ``h``, so ``J = g' g/h``
+        has no Monte Carlo noise; falls back to the centroid where the chief ray is blocked) or
+        ``"centroid"`` (the PSF's energy centroid; noisy with a wide, sparse tail).
     """
     t0 = time.perf_counter()
     trace = tracer or _trace
@@ -370,7 +394,16 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     image_h = np.zeros((nb, nf - 1))
     thr = np.zeros((nb, nf - 1))
     mag0 = np.zeros(nb)
+    centroid_h = np.zeros((nb, nf - 1))
     trace_s = 0.0
+    n_fallback = 0
+    if reference not in ("chief", "centroid"):
+        raise ValueError(f"reference must be 'chief' or 'centroid', got {reference!r}")
+    ideal = getattr(lens, "kind", "refractive") == "ideal"
+    stop = getattr(lens, "stop", None)
+    z_stop = float(stop.z_mm) if stop is not None else 0.0
+    chief_dirs = np.stack([-fields, np.zeros(nf), np.full(nf, z_stop + object_distance_mm)], axis=1)
+    chief_dirs /= np.linalg.norm(chief_dirs, axis=1)[:, None]
     for _attempt in range(4):
         rim_hits = 0
         for b in range(nb):
@@ -403,6 +436,18 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
             fx = np.where(ok, pos[:, 0] + tt * dirs[:, 0], 0.0)
             fy = np.where(ok, pos[:, 1] + tt * dirs[:, 1], 0.0)
             w = np.where(ok, tw * cos2 / rho**2 * (math.pi * radius**2 / n), 0.0)
+            if ideal:
+                # the ideal (tangent-map) lens breaks the sine condition, so it does not conserve
+                # etendue; the traced path transports radiance on the film side: weight each ray
+                # by (cos theta_film / cos theta_display)^4 so both compute the same irradiance
+                w = w * (np.abs(dz) / d[:, 2]) ** 4
+            # reference point of each PSF: the chief ray (to the stop centre), smooth in h
+            ch = trace(lens, np.stack([fields, np.zeros(nf), np.full(nf, -object_distance_mm)], axis=1),
+                       chief_dirs, float(lam[b]))
+            ch_ok = np.asarray(ch.alive, dtype=bool) & (np.asarray(ch.directions)[:, 2] > 0)
+            ch_dz = np.where(ch_ok, np.asarray(ch.directions)[:, 2], 1.0)
+            ch_x = np.asarray(ch.positions)[:, 0] + (sensor_z_mm - np.asarray(ch.positions)[:, 2]) / ch_dz \
+                * np.asarray(ch.directions)[:, 0]
             r_ap = np.hypot(axx, ayy)
             rim_hits += int(np.sum(ok & (r_ap > 0.97 * radius)))
             tir = np.asarray(getattr(res, "tir", np.zeros_like(alive)), dtype=bool)
@@ -415,12 +460,18 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
                 if not tot > 0:
                     raise PSFMapError(f"no light from the display point at h = {fields[f]:.4g} mm reaches the "
                                       f"film at {lam[b]:.1f} nm (all rays clipped or totally reflected)")
-                xc = float(np.sum(wf * fx[sl]) / tot)
+                x_centroid = float(np.sum(wf * fx[sl]) / tot)
+                use_chief = reference == "chief" and bool(ch_ok[f]) and bool(ch_ok[0]) and bool(ch_ok[-1])
+                xc = float(ch_x[f]) if use_chief else x_centroid
+                if fields[f] == 0.0:
+                    xc = 0.0 if use_chief else xc       # on axis the chief ray is the axis
                 if f == 0:
-                    xc_axis = xc
+                    xc_axis = float(ch_x[0]) if use_chief else xc
                 if f == nf - 1:
                     mag0[b] = abs(xc - xc_axis) / h_near
                     continue
+                centroid_h[b, f] = abs(x_centroid)
+                n_fallback += int(reference == "chief" and not use_chief)
                 e = math.copysign(1.0, xc) if fields[f] > 0 else -1.0
                 out["rad"][b, f] = np.where(ok[sl], (fx[sl] - xc) * e, 0.0)
                 out["tan"][b, f] = np.where(ok[sl], fy[sl], 0.0)
@@ -439,7 +490,8 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
                           "data look inconsistent")
     info = {"rays_per_psf": n, "entrance_radius_mm": radius, "entrance_z_mm": entrance_z_mm,
             "trace_time_s": trace_s, "total_time_s": time.perf_counter() - t0, "seed": seed,
-            "rays_traced": int(n * nf * nb)}
+            "rays_traced": int(n * nf * nb), "reference": reference, "reference_fallbacks": n_fallback,
+            "centroid_heights_mm": centroid_h.tolist(), "etendue_correction": "ideal lens" if ideal else None}
     return PSFMap(lens_name=str(getattr(lens, "name", "lens")), sensor_z_mm=float(sensor_z_mm),
                   object_distance_mm=float(object_distance_mm), wavelengths_nm=lam, field_heights_mm=h,
                   image_heights_mm=image_h, axial_magnification=mag0, throughput_sr=thr,

@@ -20,7 +20,7 @@ def make(thin_lens, defocus_mm=0.0, **kw):
 
 def panel_for(fr, s, shape):
     """A panel whose pixels map one-to-one onto film pixels (magnification s'/D)."""
-    m = fr.psf_map.axial_magnification[0]
+    m = fr.axial_magnification
     return PanelGeometry(shape[1] * FILM.pitch_mm / m, shape[0] * FILM.pitch_mm / m)
 
 

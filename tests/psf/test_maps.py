@@ -86,3 +86,18 @@ def test_impossible_inputs_raise(thin_lens):
             *(lambda r: (r.positions, r.directions, 0 * r.weight, r.alive & False, r.tir, ~r.alive | True))(
                 thin_lens.trace(lens, o, d, w)))
         compute_psf_map(dead, sensor_z_mm=s, field_heights_mm=[1.0], **{**kw, "tracer": dead.trace})
+
+
+def test_ideal_lens_matches_film_side_radiance_transport():
+    """The ideal (tangent-map) lens: E/L on axis is the film-side projected solid angle of its disc."""
+    from simcapture.optics import get_lens
+    from simcapture.optics.paraxial import paraxial_image
+    lens = get_lens("ideal")
+    s, _ = paraxial_image(lens, D)
+    m = compute_psf_map(lens, sensor_z_mm=s, object_distance_mm=D, field_heights_mm=[300.0],
+                        wavelengths_nm=[550.0], rays_per_psf=16384)
+    a = 0.5 * lens.stop.diameter_mm
+    assert m.irradiance_per_radiance_sr(0, 0.0) == pytest.approx(math.pi * a**2 / (a**2 + s**2), rel=1e-3)
+    assert m.info["etendue_correction"] == "ideal lens"
+    # the chief-ray reference: distortion-free, exact magnification
+    assert m.image_heights_mm[0, 1] == pytest.approx(300.0 * s / D, rel=1e-9)

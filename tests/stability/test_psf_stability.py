@@ -39,6 +39,9 @@ def test_tail_dominated_psf_keeps_its_tail_and_conserves_energy():
     lens = TailLens(44.0, 4.0)
     film = FilmGrid(48, 40, pixel_pitch_um=40.0)
     fr = _fast(lens, film, rank_tol=0.0, max_rank=None)
+    mag = fr.axial_magnification
+    panel = PanelGeometry(48 * 0.04 / mag, 40 * 0.04 / mag)
+    fr.prepare(panel)
     m = fr.psf_map
     ee_peak = m.encircled_energy(0, 0, 1.0, pixel_pitch_um=40.0)
     assert 0.005 < ee_peak < 0.03                       # ~1 % in the sharp peak, the rest in the tail
@@ -47,7 +50,6 @@ def test_tail_dominated_psf_keeps_its_tail_and_conserves_energy():
     # a small bright patch in the middle: all its energy is on the film (support << film)
     disp = np.zeros((40, 48))
     disp[18:22, 22:26] = 1.0
-    panel = PanelGeometry(48 * 0.04 / m.axial_magnification[0], 40 * 0.04 / m.axial_magnification[0])
     img, info = fr.render_bands(disp[None], panel)
     src = fr.source(0, disp, panel)
     assert np.all(np.isfinite(img)) and img.min() >= 0.0
@@ -60,7 +62,8 @@ def test_pinhole_psf_is_a_delta_and_the_fast_path_is_exact():
     lens = get_lens("pinhole", diameter_mm=0.01, focal_length_mm=44.0)
     film = FilmGrid(32, 24, pixel_pitch_um=50.0)
     fr = FastRenderer(lens, sensor_z_mm=44.0, object_distance_mm=D, film=film, wavelengths_nm=[550.0],
-                      settings=FastSettings(n_rings=3, rays_per_psf=1024))
+                      settings=FastSettings(n_rings=3, rays_per_psf=1024),
+                      panel=PanelGeometry(32 * 0.05 * D / 44.0, 24 * 0.05 * D / 44.0))
     m = fr.psf_map
     assert np.all(m.encircled_energy(0, f, 0.2, pixel_pitch_um=50.0) == pytest.approx(1.0) for f in range(3))
     a = 0.005
