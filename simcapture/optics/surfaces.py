@@ -51,8 +51,9 @@ class Geometry:
     """Base class: a rotationally symmetric height function. Subclasses implement ``eval``."""
 
     name: str = ""
-    #: number of samples per ray used to bracket the first intersection (see ``trace``)
-    n_bracket: int = 4
+    #: number of samples per ray used to bracket the first intersection (see ``trace``); 2 = the
+    #: slab's entry and exit only (smooth surfaces: one crossing for rays travelling +z)
+    n_bracket: int = 2
 
     # -- to implement ---------------------------------------------------------------------------
     def eval(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -114,13 +115,16 @@ class Geometry:
         h1 = self.eval(r)[1]
         return normals_from_slope(x, y, r, h1)
 
+    def eval01(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(h, dh/dr)`` only (the tracer's inner loop); subclasses may skip h''."""
+        h, h1, _ = self.eval(r)
+        return h, h1
+
     def eval_ext(self, r: np.ndarray, r_lim: float):
-        """``eval`` continued C1-linearly beyond ``r_lim`` (used by the tracer; no NaN anywhere)."""
-        inside = r <= r_lim
-        rc = np.where(inside, r, r_lim)
-        h, h1, h2 = self.eval(rc)
-        dr = r - rc
-        return h + h1 * dr, h1, np.where(inside, h2, 0.0)
+        """``(h, dh/dr)`` continued C1-linearly beyond ``r_lim`` (used by the tracer; no NaN anywhere)."""
+        rc = np.minimum(r, r_lim)
+        h, h1 = self.eval01(rc)
+        return h + h1 * (r - rc), h1
 
 
 def normals_from_slope(x, y, r, h1) -> np.ndarray:
@@ -151,7 +155,7 @@ class EvenAsphere(Geometry):
     conic: float = 0.0
     aspheric: tuple[float, ...] = ()
     name: str = ""
-    n_bracket: int = field(default=4, repr=False, compare=False)
+    n_bracket: int = field(default=2, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "radius_mm", parse_radius(self.radius_mm, f"{self._label()} radius_mm"))
@@ -185,6 +189,28 @@ class EvenAsphere(Geometry):
                 f"(1 - (1+K) c^2 r^2 <= 0 for R = {self.radius_mm:g} mm, K = {self.conic:g}); "
                 f"reduce the aperture or change R/K")
 
+    def eval01(self, r):
+        r = np.asarray(r, dtype=np.float64)
+        c, k = self.c, 1.0 + self.conic
+        r2 = r * r
+        if c == 0.0:
+            h = np.zeros_like(r)
+            h1 = np.zeros_like(r)
+        else:
+            s = np.sqrt(np.maximum(1.0 - k * c * c * r2, 1e-300))
+            h = c * r2 / (1.0 + s)
+            h1 = c * r / s
+        if self.aspheric:
+            p = np.zeros_like(r)
+            p1 = np.zeros_like(r)
+            for j in range(len(self.aspheric) - 1, -1, -1):
+                a = self.aspheric[j]
+                p = p * r2 + a
+                p1 = p1 * r2 + 2 * (j + 2) * a
+            h = h + p * r2 * r2
+            h1 = h1 + p1 * r2 * r
+        return h, h1
+
     def eval(self, r):
         r = np.asarray(r, dtype=np.float64)
         c, k = self.c, 1.0 + self.conic
@@ -216,6 +242,23 @@ class EvenAsphere(Geometry):
             h1 = h1 + p1 * r2 * r
             h2 = h2 + p2 * r2
         return h, h1, h2
+
+    def conic_guess(self, rays, z_vertex_mm: float) -> np.ndarray:
+        """Ray parameter t of the intersection with the base conic (no aspheric terms), NaN if none.
+
+        ``rays = (px, py, pz, dx, dy, dz)``. With P = p - (0, 0, z_v) the conic is
+        ``c (x^2 + y^2) + c (1+K) z^2 - 2 z = 0``; the root continuous with the vertex plane
+        (``t = -P_z/d_z`` as c -> 0) is ``C/q``, ``q = -(B + sign(B) sqrt(B^2 - 4AC))/2``.
+        """
+        px, py, pz, dx, dy, dz = rays
+        c, k1 = self.c, 1.0 + self.conic
+        qz = pz - z_vertex_mm
+        A = c * (dx * dx + dy * dy) + c * k1 * dz * dz
+        B = 2 * c * (px * dx + py * dy) + 2 * c * k1 * qz * dz - 2 * dz
+        C = c * (px * px + py * py) + c * k1 * qz * qz - 2 * qz
+        disc = B * B - 4 * A * C
+        q = -0.5 * (B + np.where(B >= 0, 1.0, -1.0) * np.sqrt(np.where(disc >= 0, disc, np.nan)))
+        return C / q
 
     def flipped(self) -> "EvenAsphere":
         """The same surface seen from the other side (z -> -z): R -> -R, A -> -A, K unchanged."""

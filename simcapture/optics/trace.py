@@ -2,6 +2,9 @@
 
 Outline of :func:`trace_rays`, for every surface in order:
 
+0. **Fast path** (smooth surfaces): Newton from the analytic intersection with the base conic;
+   kept only where it converges (|F| < 1e-12 mm) inside the slab with F rising. Every other ray
+   takes steps 1-2.
 1. **Bracket.** The surface lies in the slab ``z_v + [h_min, h_max]`` over its clear aperture. The
    ray parameters where the ray enters and leaves that slab bound every possible hit. ``F(t) =
    z(t) - z_v - h(r(t))`` is negative before the surface and positive after it (the height function
@@ -113,9 +116,10 @@ def refract(d: np.ndarray, n: np.ndarray, eta):
     tir = sin2_t > 1.0
     cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin2_t))
     t = eta * d + (cos_t - eta * cos_i)[:, None] * nn
-    reflected = d - 2.0 * cos_i[:, None] * nn
-    t = np.where(tir[:, None], reflected, t)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    if tir.any():
+        reflected = d - 2.0 * cos_i[:, None] * nn
+        t = np.where(tir[:, None], reflected, t)
+    t /= np.sqrt(np.einsum("ij,ij->i", t, t))[:, None]
     return t, tir, cos_i, np.where(tir, 0.0, cos_t)
 
 
@@ -138,65 +142,110 @@ def intersect_surface(surface: Surface, p: np.ndarray, d: np.ndarray):
     zv = surface.z_vertex_mm
     rl = surface.semi_aperture_mm
     lo, hi = _slab(surface)
+    n = len(p)
     dz = d[:, 2]
     fwd = dz > 1e-15
     dzs = np.where(fwd, dz, 1.0)
     ta = np.maximum((zv + lo - p[:, 2]) / dzs, 0.0)
     tb = np.maximum((zv + hi - p[:, 2]) / dzs, 0.0)
 
-    def F(t):
-        x = p[:, 0] + t * d[:, 0]
-        y = p[:, 1] + t * d[:, 1]
+    def F(t, px, py, pz, dx, dy, dzz):
+        x = px + t * dx
+        y = py + t * dy
         r = np.hypot(x, y)
-        h, h1, _ = geom.eval_ext(r, rl)
-        f = p[:, 2] + t * dz - zv - h
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rdot = np.where(r > 0, (x * d[:, 0] + y * d[:, 1]) / np.where(r > 0, r, 1.0), 0.0)
-        return f, dz - h1 * rdot, h1
+        h, h1 = geom.eval_ext(r, rl)
+        rdot = (x * dx + y * dy) / np.maximum(r, 1e-300)  # 0 on the axis (x = y = 0)
+        return pz + t * dzz - zv - h, dzz - h1 * rdot, h1
 
+    args = (p[:, 0], p[:, 1], p[:, 2], d[:, 0], d[:, 1], dz)
     k = max(2, int(geom.n_bracket))
-    # locate the first sign change of F on k samples across the slab
+    t_out = np.zeros(n)
+    h1_out = np.zeros(n)
+    hit = np.zeros(n, dtype=bool)
+    rest = np.nonzero(fwd)[0]
+    if k == 2 and hasattr(geom, "conic_guess"):
+        # 0. fast path for smooth surfaces: Newton from the base conic's analytic intersection;
+        # accepted only if it converges inside the slab with F rising (a -/+ crossing)
+        a = tuple(x[rest] for x in args)
+        with np.errstate(all="ignore"):
+            t = geom.conic_guess(a, zv)
+            t = np.where(np.isfinite(t), t, (zv - a[2]) / a[5])
+            for _ in range(8):
+                f, fp, h1 = F(t, *a)
+                conv = np.abs(f) < _F_TOL_MM
+                if conv.all():
+                    break
+                t = np.where(conv, t, t - f / fp)
+            else:
+                f, fp, h1 = F(t, *a)
+            ok = (np.abs(f) < _F_TOL_MM) & (fp > 0) & (t >= ta[rest] - 1e-9) & (t <= tb[rest] + 1e-9)
+        t_out[rest[ok]] = t[ok]
+        h1_out[rest[ok]] = h1[ok]
+        hit[rest[ok]] = True
+        rest = rest[~ok]
+        if rest.size == 0:
+            return t_out, hit, h1_out
+    # general path (the rest): bracket the first crossing, then safeguarded Newton
+    t2, h2, s2 = _bracketed(F, tuple(x[rest] for x in args), ta[rest], tb[rest], k, zv)
+    t_out[rest] = t2
+    hit[rest] = h2
+    h1_out[rest] = s2
+    return t_out, hit, h1_out
+
+
+def _bracketed(F, args, ta, tb, k, zv):
+    n = len(ta)
+    # 1. locate the first sign change of F on k samples across the slab
     t_lo = ta.copy()
-    f_lo = F(ta)[0]
-    t_hi = np.full_like(ta, np.nan)
-    f_hi = np.zeros_like(ta)
-    found = np.zeros(len(ta), dtype=bool)
+    f_lo = F(ta, *args)[0]
+    t_hi = tb.copy()
+    found = np.zeros(n, dtype=bool)
     started_past = f_lo > 0  # already behind the surface at the slab entry: no hit
     prev_t, prev_f = ta, f_lo
     for j in range(1, k):
-        tj = ta + (tb - ta) * (j / (k - 1))
-        fj = F(tj)[0]
+        tj = tb if j == k - 1 else ta + (tb - ta) * (j / (k - 1))
+        fj = F(tj, *args)[0]
         new = ~found & (fj > 0) & (prev_f <= 0)
-        t_lo = np.where(new, prev_t, t_lo)
-        f_lo = np.where(new, prev_f, f_lo)
-        t_hi = np.where(new, tj, t_hi)
-        f_hi = np.where(new, fj, f_hi)
+        if k > 2:
+            t_lo = np.where(new, prev_t, t_lo)
+            t_hi = np.where(new, tj, t_hi)
         found |= new
         prev_t, prev_f = tj, fj
-    found &= fwd & ~started_past
-    f_lo = np.where(found, f_lo, -1.0)
-    f_hi = np.where(found, f_hi, 1.0)
-    t_hi = np.where(found, t_hi, t_lo + 1.0)
-    # start: regula falsi inside the bracket
-    t = t_lo - f_lo * (t_hi - t_lo) / (f_hi - f_lo)
-    active = found.copy()
+    found &= ~started_past
+    # 2. safeguarded Newton on the rays that have a bracket, compacted as they converge
+    idx = np.nonzero(found)[0]
+    t_out = np.zeros(n)
+    h1_out = np.zeros(n)
+    a = tuple(x[idx] for x in args)
+    lo_, hi_ = t_lo[idx], t_hi[idx]
+    # start at the vertex-plane crossing (the paraxial guess) when it lies inside the bracket
+    t = (zv - a[2]) / a[5]
+    t = np.where((t > lo_) & (t < hi_), t, 0.5 * (lo_ + hi_))
     for _ in range(_MAX_ITER):
-        if not active.any():
+        if idx.size == 0:
             break
-        f, fp, _ = F(t)
-        done = np.abs(f) < _F_TOL_MM
+        f, fp, h1 = F(t, *a)
         pos = f > 0
-        t_hi = np.where(active & pos, t, t_hi)
-        t_lo = np.where(active & ~pos, t, t_lo)
+        hi_ = np.where(pos, t, hi_)
+        lo_ = np.where(pos, lo_, t)
         with np.errstate(invalid="ignore", divide="ignore"):
             tn = t - f / fp
-        bad = ~np.isfinite(tn) | (tn <= t_lo) | (tn >= t_hi) | (fp <= 0)
-        tn = np.where(bad, 0.5 * (t_lo + t_hi), tn)
-        tiny = (t_hi - t_lo) <= 4e-16 * np.maximum(1.0, np.abs(t))
-        active &= ~(done | tiny)
-        t = np.where(active, tn, t)
-    _, _, h1 = F(t)
-    return np.where(found, t, 0.0), found, h1
+        bad = ~np.isfinite(tn) | (tn <= lo_) | (tn >= hi_) | (fp <= 0)
+        tn = np.where(bad, 0.5 * (lo_ + hi_), tn)
+        done = (np.abs(f) < _F_TOL_MM) | ((hi_ - lo_) <= 4e-16 * np.maximum(1.0, np.abs(t)))
+        if done.any():
+            t_out[idx[done]] = t[done]
+            h1_out[idx[done]] = h1[done]
+            keep = ~done
+            idx = idx[keep]
+            a = tuple(x[keep] for x in a)
+            t, lo_, hi_, tn = t[keep], lo_[keep], hi_[keep], tn[keep]
+        t = tn
+    if idx.size:  # iteration cap reached: take the last bracketed estimate
+        f, fp, h1 = F(t, *a)
+        t_out[idx] = t
+        h1_out[idx] = h1
+    return t_out, found, h1_out
 
 
 def _check_stop(lens: Lens, p0, p1, d, alive, clipped, final=False):
@@ -274,6 +323,8 @@ def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> Trac
         idx = np.nonzero(alive)[0]
         if idx.size == 0:
             continue
+        if idx.size == n_rays:
+            idx = slice(None)  # all alive: views instead of gathers
         ps, ds = p[idx], d[idx]
         t, hit, h1 = intersect_surface(s, ps, ds)
         q = ps + ds * t[:, None]
