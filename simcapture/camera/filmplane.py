@@ -34,10 +34,11 @@ Lens modes
     ``aperture_diameter`` in the plane ``aperture_z``, implemented analytically: a ray that reaches
     the lens at height **h** leaves with its slope changed by ``-h/f`` (per unit travel along the
     axis), so every ray from a film point meets at the conjugate point of the Gaussian lens
-    equation 1/o + 1/s = 1/f (s = ``sensor_z - aperture_z``). An optional radial remap of the film
+    equation 1/o + 1/s = 1/f (s = ``sensor_z - aperture_z``). Its radiometry is taken from the
+    object side (energy conservation of a lossless, aplanatic lens: E = L·Ω_object/m²), which gives
+    E = π L / (4 N²) cos⁴θ with N = s / D for a focused film. An optional radial remap of the film
     point (``distortion_g0`` .. ``distortion_k3``) gives the ideal lens another lens' chief-ray
-    mapping (used for pixel-aligned ground truth); the radiometric weight always uses the true film
-    point.
+    mapping (used for pixel-aligned ground truth).
 ``pinhole``
     A circular hole of diameter ``aperture_diameter`` at ``aperture_z``: rays go straight on.
 
@@ -270,6 +271,18 @@ def _make_class():
               m_out = m_in - mi.Vector2f(a.x, a.y) * inv_f
               direction = dr.normalize(mi.Vector3f(m_out.x, m_out.y, -1.0))
               origin = a
+              # Radiometry from the object side (a lossless perfect lens): the aperture element dA seen
+              # from the conjugate point X at o' = 1/(1/f - 1/s), divided by the area magnification
+              # (s/o')^2: dE = L cos_o^2 dA / (|X - a|^2 (s/o')^2) = L s^2 dA / D^4 with
+              # D^2 = |p + a (s/f - 1)|^2 + s^2 (finite for s = f). On axis E = pi L R^2 / (s^2 + k^2 R^2),
+              # k = s/f - 1: pi L / (4 N^2) with N = s / D for a focused film. The image-side form
+              # (cos^2 / d^2, used for mesh and pinhole) would violate Abbe's sine condition here (the
+              # slope-space lens does not conserve etendue: -6 % at f/1.9).
+              k = s * inv_f - 1.0
+              qx = g * p_f.x + a.x * k
+              qy = g * p_f.y + a.y * k
+              D2 = qx * qx + qy * qy + s * s
+              weight = s * s / (D2 * D2) * area
           elif self.lens_mode == "pinhole":
               direction = d * inv_dist
               origin = a

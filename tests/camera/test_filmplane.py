@@ -74,6 +74,12 @@ def mono(mono_variant):
 
 
 def test_ideal_lens_irradiance_pi_L_over_4N2_and_cos4(variant):
+    """Perfect lens, radiometry from the object side: E(h) = disc(kR, s, h) / k^2, k = s/f - 1.
+
+    The aperture element dA maps to the conjugate point's view (see filmplane): the integral over
+    the lens disc equals the parallel-disc formula for a disc of radius k R; for a focused film
+    (k -> 0) it is pi L R^2 / s^2 cos^4 = pi L / (4 N^2) cos^4, N = s / D.
+    """
     mi, kind = variant
     spp = 256 if kind == "mono" else 64
     s, D, f = 60.0, 6.25, 50.0
@@ -81,16 +87,34 @@ def test_ideal_lens_irradiance_pi_L_over_4N2_and_cos4(variant):
                             "pixel_pitch_um": 1000.0}, big_emitter(mi), spp=spp)
     row = render_np(mi, scene)[1]
     h = np.abs((np.arange(41) + 0.5 - 20.5) * 1.0)  # film x of the pixel centres, mm
-    exact = exact_disc_irradiance(L_EMIT, D / 2, s, h)
+    k = s / f - 1.0
+    exact = exact_disc_irradiance(L_EMIT, k * D / 2, s, h) / k ** 2
     tol = 0.01 if kind == "mono" else 0.02
     np.testing.assert_allclose(row, exact, rtol=tol)
-    # paraxial form on axis: N = s / D, E = pi L / (4 N^2); the exact value differs by 1/(1 + 4N^2) = 0.27 %
+    # pi L / (4 N^2) on axis, N = s / D (the exact value differs by k^2 R^2 / s^2 = 1e-4)
     N = s / D
-    assert row[20] == pytest.approx(np.pi * L_EMIT / (4 * N * N), rel=tol + 0.003)
+    assert row[20] == pytest.approx(np.pi * L_EMIT / (4 * N * N), rel=tol)
     # off-axis falloff cos^4 (theta = 18.4 deg at the edge: cos^4 = 0.81)
     cos4 = (s / np.hypot(s, h)) ** 4
-    np.testing.assert_allclose(row / row[20], cos4, rtol=tol + 0.005)
+    np.testing.assert_allclose(row / row[20], cos4, rtol=tol)
     assert cos4.min() < 0.82
+
+
+def test_ideal_lens_conserves_power_of_a_small_source(mono):
+    """Power on the film = L * A_source * (projected solid angle of the lens) at f/1.9 (sine condition)."""
+    mi = mono
+    f, o, D = 44.0, 1200.0, 23.5
+    s = 1 / (1 / f - 1 / o)
+    pitch_um = 20.0
+    r_src = 4.0
+    scene = make_scene(mi, {"lens_mode": "ideal", "sensor_z": s, "aperture_diameter": D, "focal_length": f,
+                            "pixel_pitch_um": pitch_um}, _small_source(mi, 0.0, 0.0, -o, r_src, L=1.0),
+                       width=31, height=31, spp=16)
+    img = render_np(mi, scene)
+    power = img.sum() * (pitch_um * 1e-3) ** 2
+    R = D / 2
+    expected = 1.0 * math.pi * r_src ** 2 * math.pi * R * R / (R * R + o * o)
+    assert power == pytest.approx(expected, rel=0.01)
 
 
 def test_pinhole_irradiance_L_A_cos4_over_d2(variant):
