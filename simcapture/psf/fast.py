@@ -116,6 +116,13 @@ class FastSettings:
     max_rank : cap on the number of eigen-PSFs.
     seed : RNG seed of the PSF map.
     antialias : Gaussian pre-filter of display images finer than the film grid.
+    tracer : ``"auto"`` (the lens mesh through Mitsuba, as the traced path sees it, for refractive
+        lenses; the numpy tracer for ideal / pinhole), ``"mesh"`` or ``"numpy"`` (exact analytic
+        surfaces, sequential: it cannot follow light through the Fresnel risers and valleys as the
+        mesh trace does -- measured: 3 % more throughput for ``peng2019_3mm_folded``).
+    max_interfaces : lens crossings allowed on the mesh (the ``lensfollow`` integrator's
+        ``max_depth - 1``; the scene default max_depth 5 -> 4).
+    sag_tolerance_mm : mesh tessellation tolerance (the renderer's default).
     """
 
     n_rings: int = 10
@@ -127,8 +134,13 @@ class FastSettings:
     max_rank: int | None = 64
     seed: int = 0
     antialias: bool = True
+    tracer: str = "auto"
+    max_interfaces: int = 4
+    sag_tolerance_mm: float = 1e-4
 
     def __post_init__(self):
+        if self.tracer not in ("auto", "mesh", "numpy"):
+            raise ValueError(f"FastSettings.tracer must be 'auto', 'mesh' or 'numpy', got {self.tracer!r}")
         if not (isinstance(self.n_rings, (int, np.integer)) and self.n_rings >= 2):
             raise ValueError(f"FastSettings.n_rings must be an integer >= 2, got {self.n_rings!r}")
         if self.arc_spacing_px is not None and not self.arc_spacing_px > 0:
@@ -160,17 +172,40 @@ class FastRenderer:
     panel
         Optional :class:`PanelGeometry`: prepare now (else on the first :meth:`render_bands`). PSFs
         are traced only where the display can put light: up to the film radius of the panel's corner.
+    exit_aperture_mm
+        ``(z_mm, diameter_mm)`` of the disc the traced path's film-plane camera samples (the
+        renderer's ``plan.exit_aperture``); rays leaving the lens outside it are dropped, as the
+        trace never generates them. Default: the last vertex plane, the largest clear diameter.
     tracer
         Optional ray tracer override (tests).
     """
 
     def __init__(self, lens, *, sensor_z_mm: float, object_distance_mm: float, film: FilmGrid,
                  wavelengths_nm, settings: FastSettings | None = None, panel: PanelGeometry | None = None,
-                 tracer=None):
+                 exit_aperture_mm: tuple[float, float] | None = None, tracer=None):
         t0 = time.perf_counter()
         self.lens = lens
         self.film = film
         self.settings = settings or FastSettings()
+        kind = getattr(lens, "kind", "refractive")
+        use_mesh = tracer is None and (self.settings.tracer == "mesh" or
+                                       (self.settings.tracer == "auto" and kind == "refractive"))
+        if use_mesh:
+            from simcapture.psf.mitsuba_trace import MitsubaMeshTracer
+
+            if exit_aperture_mm is None:
+                exit_aperture_mm = (float(lens.last_vertex_z_mm),
+                                    2.0 * max(float(sf.semi_aperture_mm) for sf in lens.surfaces))
+            tracer = MitsubaMeshTracer(lens, sag_tolerance_mm=self.settings.sag_tolerance_mm,
+                                       max_interfaces=self.settings.max_interfaces,
+                                       exit_aperture_z_mm=exit_aperture_mm[0],
+                                       exit_aperture_diameter_mm=exit_aperture_mm[1])
+        self.tracer_name = "mesh (Mitsuba ray_intersect)" if use_mesh else ("numpy" if tracer is None else "custom")
+        self._chief_tracer = None
+        if use_mesh:
+            from simcapture.psf.maps import _trace as numpy_trace
+
+            self._chief_tracer = numpy_trace
         self.sensor_z_mm = float(sensor_z_mm)
         self.object_distance_mm = float(object_distance_mm)
         self.wavelengths_nm = np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64))
@@ -188,13 +223,13 @@ class FastRenderer:
                                       wavelengths_nm=[mid], rays_per_psf=1024, **kw)
         self._panel_key = None
         self.info = {"pilot_s": time.perf_counter() - t0, "axial_magnification": m0,
-                     "settings": asdict(self.settings)}
+                     "settings": asdict(self.settings), "tracer": self.tracer_name}
         if panel is not None:
             self.prepare(panel)
 
     def _kw(self):
         return dict(sensor_z_mm=self.sensor_z_mm, object_distance_mm=self.object_distance_mm,
-                    tracer=self._tracer, seed=self.settings.seed)
+                    tracer=self._tracer, seed=self.settings.seed, chief_tracer=self._chief_tracer)
 
     def _g(self, h_mm):
         return float(self._pilot.film_radius_mm(0, h_mm))

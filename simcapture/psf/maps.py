@@ -335,7 +335,7 @@ def _trace(lens, origins, directions, wavelength_nm):
 def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, field_heights_mm,
                     wavelengths_nm, rays_per_psf: int = 65536, seed: int = 0,
                     entrance_z_mm: float = 0.0, entrance_radius_mm: float | None = None,
-                    tracer=None, reference: str = "chief") -> PSFMap:
+                    tracer=None, reference: str = "chief", chief_tracer=None) -> PSFMap:
     """Forward-trace a radial line of PSFs for each wavelength.
 
     Parameters
@@ -364,6 +364,9 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
         ``"chief"`` (default: the ray to the stop centre, exact and smooth in ``h``, so ``J = g' g/h``
         has no Monte Carlo noise; falls back to the centroid where the chief ray is blocked) or
         ``"centroid"`` (the PSF's energy centroid; noisy with a wide, sparse tail).
+    chief_tracer
+        Tracer for the chief rays (default: ``tracer``). The mesh tracer passes the exact numpy
+        tracer here: a ray aimed at the mesh's centre vertex may slip between triangles.
     """
     t0 = time.perf_counter()
     trace = tracer or _trace
@@ -442,7 +445,7 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
                 # by (cos theta_film / cos theta_display)^4 so both compute the same irradiance
                 w = w * (np.abs(dz) / d[:, 2]) ** 4
             # reference point of each PSF: the chief ray (to the stop centre), smooth in h
-            ch = trace(lens, np.stack([fields, np.zeros(nf), np.full(nf, -object_distance_mm)], axis=1),
+            ch = (chief_tracer or trace)(lens, np.stack([fields, np.zeros(nf), np.full(nf, -object_distance_mm)], axis=1),
                        chief_dirs, float(lam[b]))
             ch_ok = np.asarray(ch.alive, dtype=bool) & (np.asarray(ch.directions)[:, 2] > 0)
             ch_dz = np.where(ch_ok, np.asarray(ch.directions)[:, 2], 1.0)
@@ -461,12 +464,12 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
                     raise PSFMapError(f"no light from the display point at h = {fields[f]:.4g} mm reaches the "
                                       f"film at {lam[b]:.1f} nm (all rays clipped or totally reflected)")
                 x_centroid = float(np.sum(wf * fx[sl]) / tot)
-                use_chief = reference == "chief" and bool(ch_ok[f]) and bool(ch_ok[0]) and bool(ch_ok[-1])
-                xc = float(ch_x[f]) if use_chief else x_centroid
-                if fields[f] == 0.0:
-                    xc = 0.0 if use_chief else xc       # on axis the chief ray is the axis
+                # on axis the chief ray is the axis itself (x = 0 exactly, whatever a mesh does at its
+                # centre vertex); elsewhere fall back to the centroid where the chief ray is blocked
+                use_chief = reference == "chief" and (fields[f] == 0.0 or bool(ch_ok[f]))
+                xc = (0.0 if fields[f] == 0.0 else float(ch_x[f])) if use_chief else x_centroid
                 if f == 0:
-                    xc_axis = float(ch_x[0]) if use_chief else xc
+                    xc_axis = xc
                 if f == nf - 1:
                     mag0[b] = abs(xc - xc_axis) / h_near
                     continue
