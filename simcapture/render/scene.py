@@ -140,11 +140,11 @@ def _exit_aperture(lens, sensor_z_mm: float, film_half_diag_mm: float) -> tuple[
 
 
 def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavelength_nm: float,
-                      rho_max_mm: float, n_fields: int = 33, n_pupil: int = 400) -> dict:
-    """Display radius -> film radius of the image centroid, by the numpy tracer.
+                      rho_max_mm: float, n_fields: int = 33, n_pupil: int = 2000) -> dict:
+    """Display radius -> film radius of the image point (PSF peak), by the numpy tracer.
 
     Rays from the object point ``(0, rho, -object_distance)`` aimed at an area-uniform pattern on
-    the stop disc are traced through the lens; the Fresnel-weighted centroid of their crossings of
+    the stop disc are traced through the lens; the Fresnel-weighted median of their crossings of
     the film plane is the image point (film coordinates are inverted: r_film = -y). Returns
     ``rho_mm`` and ``r_film_mm`` (both increasing), ``transmitted`` (mean weight) per field.
     """
@@ -172,12 +172,16 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
             r_out.append(np.nan)
             trans.append(0.0)
             continue
-        r_out.append(-float((w * xy[:, 1]).sum() / w.sum()))
+        # the PSF peak (Fresnel-weighted median), not the centroid: the thin plate's wide tail would
+        # drag a centroid around (DESIGN.md: the lens is used for its peak)
+        o_ = np.argsort(xy[:, 1])
+        cw = np.cumsum(w[o_])
+        r_out.append(-float(xy[o_, 1][np.searchsorted(cw, 0.5 * cw[-1])]))
         trans.append(float(w.mean()))
     r_out = np.asarray(r_out)
     ok = np.isfinite(r_out)
     return {"rho_mm": rho[ok], "r_film_mm": r_out[ok], "transmitted": np.asarray(trans)[ok],
-            "method": f"Fresnel-weighted centroid of {n_pupil} stop rays at {wavelength_nm} nm"}
+            "method": f"Fresnel-weighted median (PSF peak) of {n_pupil} stop rays at {wavelength_nm} nm"}
 
 
 def _fit_gt_distortion(mapping: dict, v_mm: float, o_mm: float, mode: str, r_max_mm: float) -> dict:
@@ -237,7 +241,8 @@ def _display_plan(p: CaptureParams, lcd, mapping: dict, film_half_mm: tuple[floa
     info = {"shown_size_mm": [w_mm, h_mm], "grid_px": [gw, gh], "culled": False}
     x0, x1, y0, y1 = -w_mm / 2, w_mm / 2, -h_mm / 2, h_mm / 2  # display-local extent (mm)
     rho, r = np.asarray(mapping["rho_mm"]), np.asarray(mapping["r_film_mm"])
-    if p.display_yaw_deg == 0.0 and len(r) >= 2 and np.all(np.diff(r) > 0):
+    r = np.maximum.accumulate(np.maximum(r, 0.0))  # monotone envelope (conservative: sees more)
+    if p.display_yaw_deg == 0.0 and len(r) >= 2 and r[-1] > r[0]:
         # film boundary -> display plane (inverse radial mapping; the image is inverted)
         t = np.linspace(-1, 1, 65)
         fx = np.concatenate([t * film_half_mm[0], np.full_like(t, film_half_mm[0]), t * film_half_mm[0],
@@ -246,7 +251,7 @@ def _display_plan(p: CaptureParams, lcd, mapping: dict, film_half_mm: tuple[floa
                              t * film_half_mm[1]])
         fr = np.hypot(fx, fy)
         if fr.max() <= r.max():
-            scale = np.interp(fr, r, rho) / np.maximum(fr, 1e-12)
+            scale = np.interp(fr, r + 1e-9 * np.arange(len(r)), rho) / np.maximum(fr, 1e-12)
             vx, vy = fx * scale, fy * scale  # upright readout: film +x shows scene +x
             ex, ey = vx.max() - vx.min(), vy.max() - vy.min()
             mx, my = _CULL_MARGIN_FRAC * ex + _CULL_MARGIN_MM, _CULL_MARGIN_FRAC * ey + _CULL_MARGIN_MM

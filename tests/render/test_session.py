@@ -1,0 +1,248 @@
+"""CaptureSession end to end at CI size: determinism, band skipping, orientation, ground-truth
+agreement, kernel reuse across bands, MC error scaling, atomic output, scenes and bad inputs.
+
+Sizes: 48x32 film, 4-16 spp; the ideal lens where the lens does not matter (fast), the folded thin
+plate where it does.
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simcapture import io
+from simcapture.render.params import ParameterError, read_defaults, resolve_params
+
+SMALL = {"resolution": "48x32", "spp": "8", "gt_spp": "8", "batches": "2", "bands": "rgb_3"}
+
+
+@pytest.fixture(scope="module")
+def ideal_session(mono_variant):
+    from simcapture.render.session import CaptureSession
+
+    return CaptureSession("scenes/lcd_ideal.xml", SMALL)
+
+
+def _asym_image():
+    """A grey image with a bright block in its top-left corner (tests orientation)."""
+    img = np.full((90, 120, 3), 40, np.uint8)
+    img[:30, :40] = 255
+    return img
+
+
+def test_orientation_upright_and_unmirrored(ideal_session, tmp_path):
+    rec = ideal_session.capture(_asym_image(), tmp_path, seed=1)
+    gt = io.read_exr(tmp_path / "gt_rgb.exr")["RGB"].mean(axis=2)
+    cap = io.read_exr(tmp_path / "capture_rgb.exr")["RGB"].mean(axis=2)
+    for img in (gt, cap):
+        ys, xs = np.nonzero(img > 0.5 * img.max())
+        H, W = img.shape
+        # the bright block is the image's top-left: left half and top half of the lit region
+        lit_y, lit_x = np.nonzero(img > 0.02 * img.max())
+        assert xs.mean() < lit_x.mean() and ys.mean() < lit_y.mean()
+    assert rec["spp"] == 8
+
+
+def test_determinism_with_a_seed(ideal_session, tmp_path):
+    a = ideal_session.capture(_asym_image(), tmp_path / "a", seed=7)
+    b = ideal_session.capture(_asym_image(), tmp_path / "b", seed=7)
+    c = ideal_session.capture(_asym_image(), tmp_path / "c", seed=8)
+    ra, rb, rc = (io.read_exr(Path(r["out_dir"]) / "capture_raw.exr")["raw"] for r in (a, b, c))
+    np.testing.assert_array_equal(ra, rb)
+    assert np.mean(ra != rc) > 0.1  # another seed: other samples and other noise
+    assert a["seed"] == 7 and json.loads((tmp_path / "a" / "capture.json").read_text())["seed"] == 7
+
+
+def test_gt_equals_capture_for_the_ideal_lens(ideal_session, tmp_path):
+    """With the ideal lens the capture's mean image (noise-free path) and the GT are the same optics."""
+    rec = ideal_session.capture(None, tmp_path, seed=2, overrides={"spp": 32, "gt_spp": 32})
+    gt = io.read_exr(tmp_path / "gt_rgb.exr")["RGB"]
+    cap = io.read_exr(tmp_path / "capture_rgb.exr")["RGB"]
+    m = gt.mean(axis=2) > 0.05 * gt.max()
+    ratio = cap[m].mean() / gt[m].mean()
+    assert ratio == pytest.approx(1.0, abs=0.03)
+    assert np.corrcoef(cap[m].ravel(), gt[m].ravel())[0, 1] > 0.9
+    assert rec["scene"]["gt"]["mode"] == "lens"
+
+
+def test_band_skipping_drops_bands_without_emission_or_sensitivity(mono_variant, tmp_path):
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "bands": "360:800:11"})
+    rec = sess.capture(None, tmp_path, seed=0)
+    sel = rec["bands"]["selection"]
+    kept = sel["kept_center_nm"]
+    skipped = {round(s["center_nm"]) for s in sel["skipped"]}
+    # 40 nm bands: 380 nm and 780 nm have (almost) no display emission x camera QE; the visible ones stay
+    assert 380 in skipped and 780 in skipped
+    assert all(420 <= c <= 700 for c in kept) and len(kept) >= 6
+    assert all(s["relative_weight"] < sel["threshold"] for s in sel["skipped"])
+    assert len(rec["bands"]["per_band"]) == len(kept)  # only kept bands were rendered
+
+
+def test_second_band_reuses_the_compiled_kernel(mono_variant, tmp_path):
+    import drjit as dr
+    import mitsuba as mi
+
+    if not dr.is_jit_v(mi.Float):
+        pytest.skip("kernel caching is a JIT property")
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd.xml", {**SMALL, "resolution": "32x24"})
+    rec = sess.capture(None, tmp_path, seed=0)
+    bands = rec["bands"]["per_band"]
+    assert bands[0]["eta"] != bands[1]["eta"]  # dispersion: a different IOR per band
+    for b in bands[1:]:
+        assert b["jit"]["kernels"] > 0 and b["jit"]["cache_hits"] == b["jit"]["kernels"], b
+
+
+def test_mc_error_follows_inverse_sqrt_spp(ideal_session, tmp_path):
+    lo = ideal_session.capture(None, tmp_path / "lo", seed=3, overrides={"spp": 8, "batches": 4})
+    hi = ideal_session.capture(None, tmp_path / "hi", seed=3, overrides={"spp": 128, "batches": 4})
+    ratio = lo["mc_rel_error"] / hi["mc_rel_error"]
+    assert ratio == pytest.approx(4.0, rel=0.3)  # sqrt(128 / 8)
+
+
+def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, monkeypatch):
+    from simcapture.render import session as S
+
+    real = io.write_png
+    calls = {"n": 0}
+
+    def interrupted_png(path, image):
+        calls["n"] += 1
+        if calls["n"] == 2:  # Ctrl-C while the second preview is being written
+            with io.atomic_path(path) as tmp:
+                tmp.write_bytes(b"half a png")
+                raise KeyboardInterrupt
+        return real(path, image)
+
+    monkeypatch.setattr(io, "write_png", interrupted_png)
+    with pytest.raises(KeyboardInterrupt):
+        ideal_session.capture(None, tmp_path, seed=0)
+    names = sorted(os.listdir(tmp_path))
+    assert not [n for n in names if n.endswith(io.PARTIAL_SUFFIX)], names
+    assert "gt.png" not in names and "capture.json" not in names  # no record of an incomplete capture
+    for n in names:  # what was written is whole
+        if n.endswith(".exr"):
+            io.read_exr(tmp_path / n)
+    assert S is not None
+
+
+def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path):
+    rec = ideal_session.capture(None, tmp_path, seed=0)
+    on_disk = io.read_json(tmp_path / "capture.json")
+    assert on_disk["seed"] == 0 and on_disk["variant"] == rec["variant"]
+    for k in ("spp", "mc_rel_error", "times_s", "versions", "bands", "params", "scene", "sensor", "isp"):
+        assert k in on_disk
+    assert on_disk["versions"]["mitsuba"] == "3.9.1"
+    assert on_disk["params"]["exposure_s"] > 0 and on_disk["params"]["lens"] == "ideal"
+    assert all(b["time_s"] > 0 for b in on_disk["bands"]["per_band"])
+    for f in ("capture_raw.exr", "capture_rgb.exr", "gt_rgb.exr", "capture.png", "gt.png"):
+        assert (tmp_path / f).is_file()
+    raw = io.read_exr(tmp_path / "capture_raw.exr")["raw"]
+    assert raw.min() >= 0 and raw.max() <= 16383 and abs(np.median(raw[:2, :2]) - 512) < 20  # black level
+
+
+def test_per_capture_overrides_are_validated(ideal_session, tmp_path):
+    with pytest.raises(ParameterError, match="exposure_s"):
+        ideal_session.capture(None, tmp_path, overrides={"exposure_s": 0})
+    with pytest.raises(ParameterError, match="spp"):
+        ideal_session.capture(None, tmp_path, overrides={"spp": -4})
+    with pytest.raises(ParameterError, match="new CaptureSession"):
+        ideal_session.capture(None, tmp_path, overrides={"lens": "peng2019_3mm"})
+
+
+def test_scene_files_load_and_include_defaults():
+    d = read_defaults("scenes/lcd_pinhole.xml")
+    assert d["lens"] == "pinhole" and float(d["exposure"]) == 2.0 and d["resolution"] == "600x400"
+    p = resolve_params("scenes/lcd_offaxis.xml", {"spp": "3"})
+    assert p.display_x_mm == 300 and p.spp == 3
+    for f in ("lcd.xml", "lcd_10mm.xml", "lcd_ideal.xml", "lcd_pinhole.xml", "lcd_offaxis.xml", "depth.xml"):
+        assert resolve_params(f"scenes/{f}").spp >= 1
+
+
+def test_plain_mitsuba_loads_the_scene_file(mono_variant):
+    import mitsuba as mi
+
+    from simcapture.render import register_plugins
+
+    register_plugins()
+    scene = mi.load_file("scenes/lcd.xml")
+    ids = {s.id() for s in scene.sensors()}
+    assert ids == {"camera", "gt_camera"}
+    assert {s.id() for s in scene.shapes()} >= {"display", "lens", "stop"}
+
+
+def test_offaxis_display_is_culled_to_the_frustum(mono_variant):
+    from simcapture.render.scene import plan_scene
+
+    plan = plan_scene(resolve_params("scenes/lcd_offaxis.xml"))
+    disp = plan.display
+    assert disp["culled"] and 0.3 < disp["visible_fraction"] < 1.0
+    c0, r0, c1, r1 = disp["texel_window"]
+    assert c0 == 0 and r1 == disp["texture_px"][1]  # the panel's left/bottom edge is in view...
+    assert c1 < disp["texture_px"][0] or r0 > 0  # ...its far right or top corner is not
+
+
+@pytest.mark.parametrize("defines, match", [
+    ({"spp": "-1"}, "spp"),
+    ({"resolution": "0x400"}, "resolution"),
+    ({"resolution": "600"}, "resolution"),
+    ({"exposure": "0"}, "exposure"),
+    ({"exposure": "-1"}, "exposure"),
+    ({"iso": "abc"}, "iso"),
+    ({"bogus": "1"}, "unknown parameter"),
+    ({"gt": "maybe"}, "gt"),
+])
+def test_bad_parameters_are_named(defines, match):
+    with pytest.raises(ParameterError, match=match):
+        resolve_params("scenes/lcd.xml", defines)
+
+
+def _cli(capsys, *args):
+    from simcapture.render.__main__ import main
+
+    rc = main(["scenes/lcd_ideal.xml", "--no-progress", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    return rc, (err[-1] if err else "")
+
+
+@pytest.mark.parametrize("args, match", [
+    (["-D", "image=/no/such/image.png"], "does not exist"),
+    (["-D", "lens=no_such_lens"], "unknown lens"),
+    (["-D", "spp=-5"], "'spp'"),
+    (["-D", "resolution=0x10"], "'resolution'"),
+    (["-D", "exposure=0"], "'exposure'"),
+    (["-D", "image=skimage:no_such_sample"], "no sample image"),
+])
+def test_cli_one_line_errors(capsys, mono_variant, args, match):
+    rc, err = _cli(capsys, *args, "--out", "/tmp/simcapture-test-unused")
+    assert rc == 2 and err.startswith("simcapture.render: error:") and match in err
+
+
+def test_cli_unreadable_image_and_unwritable_output(capsys, mono_variant, tmp_path):
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"this is not a png")
+    rc, err = _cli(capsys, "-D", f"image={bad}", "--out", str(tmp_path / "o"), "--preview")
+    assert rc == 2 and "broken.png" in err
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc, err = _cli(capsys, "--out", str(blocker / "sub"))
+    assert rc == 2 and "output folder" in err
+
+
+def test_cli_renders_and_says_where(capsys, mono_variant, tmp_path):
+    from simcapture.render.__main__ import main
+
+    rc = main(["scenes/lcd_ideal.xml", "--no-progress", "--preview", "--save-bands", "-D", "resolution=40x26",
+               "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0 and str(tmp_path) in out
+    bands = io.read_exr(tmp_path / "bands.exr")
+    assert len([k for k in bands if k.startswith("E_")]) == 10 and all(v.shape == (26, 40) for k, v in bands.items()
+                                                                         if k.startswith("E_"))
+    assert math.isfinite(io.read_json(tmp_path / "capture.json")["mc_rel_error"])
