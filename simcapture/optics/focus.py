@@ -26,7 +26,7 @@ angles and wavelengths with stated weights (returned in :class:`FocusResult`):
     out of RMS figures: a few of them land millimetres away and would dominate any RMS; their
     share is reported separately (``stray_fraction``).
 
-Both scan ``paraxial image z +- search_mm`` on a 0.1 mm grid, then refine with scipy's bounded
+Both scan the span of the paraxial image planes of the wavelengths ``+- search_mm`` on a 0.1 mm grid, then refine with scipy's bounded
 ``minimize_scalar`` (xatol 1e-4 mm).
 """
 
@@ -230,7 +230,8 @@ def best_focus(lens: Lens, object_distance_mm: float = 1200.0, *, criterion: str
     if lens.kind == "ideal" and not np.isinf(object_distance_mm):
         zbest = z_par
     else:
-        grid = np.arange(z_par - search_mm, z_par + search_mm + 1e-9, 0.1)
+        zs = [paraxial_image(lens, object_distance_mm, lam)[0] for lam in lams] + [z_par]
+        grid = np.arange(min(zs) - search_mm, max(zs) + search_mm + 1e-9, 0.1)
         grid = grid[grid > lens.last_vertex_z_mm + 0.05]
         vals = np.array([metric(z) for z in grid])
         j = int(np.argmin(vals))

@@ -20,7 +20,9 @@ surface, in the order light meets them::
 ``materials.material_from_dict``). Every error names the field (``surfaces[1].thickness_mm``).
 Besides refractive lenses, ``kind`` may be ``"ideal"`` (``focal_length_mm``; an aberration-free
 thin lens at z = 0 whose aperture is the stop) or ``"pinhole"`` (the stop is the hole;
-``focal_length_mm`` is the nominal pinhole-film distance).
+``focal_length_mm`` is the nominal pinhole-film distance). A flat surface may carry
+``"diffractive": {"focal_length_mm", "design_wavelength_nm", "order"}`` (a kinoform lens, see
+``diffractive``).
 """
 
 from __future__ import annotations
@@ -168,7 +170,7 @@ class Lens:
 # prescription dicts
 # --------------------------------------------------------------------------------------------------
 _SURFACE_FIELDS = {"name", "radius_mm", "conic", "aspheric", "semi_aperture_mm", "thickness_mm",
-                   "material", "fresnel"}
+                   "material", "fresnel", "diffractive"}
 
 
 def _num(d: Mapping, key: str, where: str, *, default=None, positive=False, nonneg=False):
@@ -279,6 +281,23 @@ def lens_from_dict(d: Mapping) -> Lens:
                 raise LensDataError(f"{sw}.fresnel: {exc}") from None
             except ValueError as exc:
                 raise LensDataError(f"{sw}.fresnel: {exc}") from None
+        if s.get("diffractive"):
+            from .diffractive import DiffractiveLensSurface
+
+            dd = dict(s["diffractive"])
+            if s.get("fresnel") or not np.isinf(geom.radius_mm) or geom.aspheric:
+                raise LensDataError(f"{sw}.diffractive: a diffractive surface must be flat (radius_mm 'inf', "
+                                    f"no aspheric terms, no 'fresnel')")
+            unknown = set(dd) - {"focal_length_mm", "design_wavelength_nm", "order"}
+            if unknown or "focal_length_mm" not in dd:
+                raise LensDataError(f"{sw}.diffractive: needs 'focal_length_mm' (optional design_wavelength_nm, "
+                                    f"order); unknown {sorted(unknown)}")
+            relief = after if not after.name.lower().startswith("air") else before
+            try:
+                geom = DiffractiveLensSurface(float(dd["focal_length_mm"]), float(dd.get("design_wavelength_nm", 550.0)),
+                                              relief, int(dd.get("order", 1)), sname)
+            except ValueError as exc:
+                raise LensDataError(f"{sw}.diffractive: {exc}") from None
         surfaces.append(Surface(z, geom, semi, before, after, sname))
         if i < len(specs) - 1:
             z += _num(s, "thickness_mm", sw, nonneg=True)

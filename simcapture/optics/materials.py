@@ -16,6 +16,7 @@ name                   formula                      range (nm)      reference
 ``PMMA_Beadie2015``    Laurent series in n^2        420 - 1620      Beadie et al. 2015 [2]
 ``PMMA_Szczurowski``   Sellmeier, 3 terms           404.7 - 1083    Szczurowski 2013 [3]
 ``N-BK7``              Sellmeier, 3 terms           300 - 2500      SCHOTT data sheet [4]
+``fused_silica``       Sellmeier, 3 terms           210 - 3710      Malitson 1965 [6]
 ``air``                n = 1                        100 - 10000     vacuum-like air (the default medium)
 ``air_Ciddor1996``     two-term dispersion          230 - 1690      Ciddor 1996 [5], 15 C, 101325 Pa, 450 ppm CO2
 =====================  ===========================  ==============  ==========================================
@@ -41,6 +42,8 @@ References
 [4] SCHOTT optical glass data sheet N-BK7 (517642.251).
 [5] P. E. Ciddor, "Refractive index of air: new equations for the visible and near infrared",
     Appl. Opt. 35, 1566-1573 (1996).
+[6] I. H. Malitson, "Interspecimen comparison of the refractive index of fused silica",
+    J. Opt. Soc. Am. 55, 1205-1209 (1965).
 """
 
 from __future__ import annotations
@@ -239,6 +242,9 @@ DATA_MATERIALS: dict[str, dict] = {
     "N-BK7": dict(kind="sellmeier", B=(1.03961212, 0.231792344, 1.01046945),
                   C_um2=(0.00600069867, 0.0200179144, 103.560653), range_nm=(300.0, 2500.0),
                   reference="SCHOTT optical glass data sheet N-BK7 517642.251"),
+    "fused_silica": dict(kind="sellmeier", B=(0.6961663, 0.4079426, 0.8974794),
+                         C_um2=(0.0684043 ** 2, 0.1162414 ** 2, 9.896161 ** 2), range_nm=(210.0, 3710.0),
+                         reference="I. H. Malitson, J. Opt. Soc. Am. 55, 1205-1209 (1965), 20 C"),
     "air": dict(kind="constant", n=1.0, range_nm=(100.0, 10000.0), reference="n = 1 (vacuum-like air)"),
 }
 

@@ -378,6 +378,10 @@ def tessellate(lens: Lens, sag_tolerance_mm: float = 1e-4) -> LensMesh:
         raise ValueError(f"sag_tolerance_mm must be > 0, got {sag_tolerance_mm!r}")
     if lens.kind != "refractive":
         raise ValueError(f"lens {lens.name!r} of kind {lens.kind!r} has no geometry to tessellate")
+    diff = [s.name for s in lens.surfaces if hasattr(s.geometry, "kick")]
+    if diff:
+        raise ValueError(f"lens {lens.name!r}: surface(s) {diff} are diffractive (a ~1 um relief that diffracts); "
+                         f"a dielectric mesh cannot represent them: use the numpy tracer / PSF path")
     if not lens.elements():
         raise ValueError(f"lens {lens.name!r} has no solid element (no non-air medium between two surfaces)")
     bld = _Builder()

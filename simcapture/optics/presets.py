@@ -170,6 +170,46 @@ def asphere_singlet(stop_diameter_mm: float = 23.5, stop_z_mm: float = 0.0) -> L
                       orientation="literal", description=DATA_LENSES["asphere_singlet"]["reference"])
 
 
+def _fresnel_plate(name, n_plates, focal_length_mm, aperture_mm, design_wavelength_nm, plate_thickness_mm, gap_mm):
+    semi = 0.5 * aperture_mm + 0.5  # plate a little larger than the stop
+    surfaces = []
+    for i in range(n_plates):
+        surfaces.append({"name": f"relief{i + 1}", "radius_mm": "inf", "thickness_mm": plate_thickness_mm,
+                         "material": "fused_silica", "semi_aperture_mm": semi,
+                         "diffractive": {"focal_length_mm": focal_length_mm, "design_wavelength_nm": design_wavelength_nm}})
+        last = {"name": f"plate{i + 1}_back", "radius_mm": "inf", "material": "air", "semi_aperture_mm": semi}
+        if i < n_plates - 1:
+            last["thickness_mm"] = gap_mm
+        surfaces.append(last)
+    from .paraxial import paraxial
+
+    kw = dict(stop={"z_mm": 0.0, "diameter_mm": aperture_mm}, orientation="literal",
+              description=f"{n_plates} x diffractive Fresnel lens f = {focal_length_mm} mm at {design_wavelength_nm} nm "
+                          f"on {plate_thickness_mm} mm fused silica, aperture {aperture_mm} mm; nominal focal length "
+                          f"at the design wavelength")
+    lens = build_lens(name, surfaces, focal_length_mm=1.0, **kw)
+    # the nominal focal length of a diffractive lens is its EFL at the design wavelength
+    return build_lens(name, surfaces, focal_length_mm=paraxial(lens, design_wavelength_nm).efl_mm, **kw)
+
+
+def fresnel_100mm(focal_length_mm: float = 100.0, aperture_mm: float = 8.0, design_wavelength_nm: float = 550.0,
+                  plate_thickness_mm: float = 1.0) -> Lens:
+    """Conventional diffractive Fresnel lens (supplement Fig. 9: photolithographic, Peng et al. 2015).
+
+    A kinoform of f = 100 mm at 550 nm (first order) on the scene side of a fused-silica plate
+    (1 mm: assumed, not published), 8 mm stop at the relief. f(lambda) = f_0 * 550 / lambda.
+    No mesh (the relief is diffractive): numpy tracer / PSF path only.
+    """
+    return _fresnel_plate("fresnel_100mm", 1, focal_length_mm, aperture_mm, design_wavelength_nm, plate_thickness_mm, 0.0)
+
+
+def fresnel_2stack_50mm(focal_length_mm: float = 100.0, aperture_mm: float = 8.0, design_wavelength_nm: float = 550.0,
+                        plate_thickness_mm: float = 1.0, gap_mm: float = 0.5) -> Lens:
+    """Two ``fresnel_100mm`` plates stacked (0.5 mm air gap: assumed), f ~ 50 mm, 8 mm aperture."""
+    return _fresnel_plate("fresnel_2stack_50mm", 2, focal_length_mm, aperture_mm, design_wavelength_nm,
+                          plate_thickness_mm, gap_mm)
+
+
 #: name -> factory (called with the overrides); ``get_lens`` builds on demand
 LENSES: dict[str, Callable[..., Lens]] = {
     "peng2019_3mm": peng2019_3mm,
@@ -179,6 +219,8 @@ LENSES: dict[str, Callable[..., Lens]] = {
     "ideal": ideal,
     "pinhole": pinhole,
     "asphere_singlet": asphere_singlet,
+    "fresnel_100mm": fresnel_100mm,
+    "fresnel_2stack_50mm": fresnel_2stack_50mm,
 }
 
 
@@ -204,7 +246,12 @@ def get_lens(name, **overrides) -> Lens:
     if name not in LENSES:
         raise ValueError(f"unknown lens {name!r}; valid names: {', '.join(LENSES)} "
                          f"(or pass a prescription dict / JSON file to lens_from_dict)")
+    items = tuple(sorted(overrides.items()))
     try:
-        return _cached(name, tuple(sorted(overrides.items())))
+        hash(items)
+    except TypeError:
+        items = None  # unhashable override values: build without the cache
+    try:
+        return _cached(name, items) if items is not None else LENSES[name](**overrides)
     except TypeError as exc:
         raise ValueError(f"lens {name!r}: {exc}") from None

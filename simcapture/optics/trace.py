@@ -123,6 +123,19 @@ def refract(d: np.ndarray, n: np.ndarray, eta):
     return t, tir, cos_i, np.where(tir, 0.0, cos_t)
 
 
+def _diffract(geom, q, d, n1, n2, wavelength_nm):
+    """Grating equation on a plane z = const (see ``diffractive``): returns like :func:`refract`."""
+    kx, ky = geom.kick(q[:, 0], q[:, 1], wavelength_nm)
+    tx = (n1 * d[:, 0] + kx) / n2
+    ty = (n1 * d[:, 1] + ky) / n2
+    s2 = tx * tx + ty * ty
+    evan = s2 >= 1.0
+    tz = np.sqrt(np.maximum(0.0, 1.0 - s2))
+    out = np.column_stack([tx, ty, tz])
+    out = np.where(evan[:, None], d * np.array([1.0, 1.0, -1.0]), out)
+    return out, evan, np.abs(d[:, 2]), np.where(evan, 0.0, tz)
+
+
 def _slab(surface: Surface) -> tuple[float, float]:
     cache = surface.__dict__.setdefault("_slab_cache", {})
     if "v" not in cache:
@@ -340,9 +353,14 @@ def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> Trac
             sr = np.where(r > 0, h1 / np.where(r > 0, r, 1.0), 0.0)
         g = 1.0 / np.sqrt(1.0 + h1 * h1)
         nrm = np.stack([-sr * q[:, 0] * g, -sr * q[:, 1] * g, g], axis=1)
-        dn, tir_s, cos_i, cos_t = refract(ds, nrm, n1 / n2)
+        if hasattr(s.geometry, "kick"):
+            dn, tir_s, cos_i, cos_t = _diffract(s.geometry, q, ds, n1, n2, wavelength_nm)
+        else:
+            dn, tir_s, cos_i, cos_t = refract(ds, nrm, n1 / n2)
         Rs, Rp, Ts, Tp = fresnel_coefficients(n1, n2, cos_i, np.where(tir_s, 1.0, cos_t))
         T = np.where(tir_s, 0.0, 0.5 * (Ts + Tp))
+        if hasattr(s.geometry, "efficiency"):
+            T = T * s.geometry.efficiency(wavelength_nm)
         tir_s &= ok
         live = ok & ~tir_s
         # write back

@@ -109,7 +109,23 @@ def test_presets_have_real_geometry():
         lens = get_lens(name)
         assert lens.focal_length_mm > 0 and np.isfinite(lens.focal_length_mm)
         if lens.kind == "refractive":
-            assert any(s.geometry.eval(np.zeros(1))[2][0] != 0 for s in lens.surfaces)
+            diffractive = [s for s in lens.surfaces if hasattr(s.geometry, "kick")]
+            assert diffractive or any(s.geometry.eval(np.zeros(1))[2][0] != 0 for s in lens.surfaces)
             assert lens.surfaces[0].z_vertex_mm == 0.0
-            p = paraxial(lens)
+            lam = diffractive[0].geometry.design_wavelength_nm if diffractive else 587.56
+            p = paraxial(lens, lam)
             assert p.efl_mm == pytest.approx(lens.focal_length_mm)
+
+
+def test_every_preset_roundtrips_through_json():
+    from simcapture.optics import LENSES
+
+    for name in LENSES:
+        lens = get_lens(name)
+        again = lens_from_dict(json.loads(json.dumps(lens.to_dict())))
+        assert again.kind == lens.kind and len(again.surfaces) == len(lens.surfaces)
+        assert again.focal_length_mm == pytest.approx(lens.focal_length_mm, rel=1e-12)
+        assert again.stop == lens.stop
+        for a, b in zip(lens.surfaces, again.surfaces):
+            r = np.linspace(0, a.semi_aperture_mm, 101)
+            np.testing.assert_array_equal(a.geometry.eval(r)[0], b.geometry.eval(r)[0])

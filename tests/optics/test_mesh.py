@@ -4,7 +4,8 @@ import pytest
 from simcapture.optics import LENSES, get_lens
 from simcapture.optics.mesh import tessellate
 
-REFRACTIVE = [n for n in LENSES if get_lens(n).kind == "refractive"]
+REFRACTIVE = [n for n in LENSES if get_lens(n).kind == "refractive"
+              and not any(hasattr(s.geometry, "kick") for s in get_lens(n).surfaces)]  # diffractive: no mesh
 
 
 @pytest.fixture(scope="module")
