@@ -59,7 +59,7 @@ class EvalOptions:
     patch_px: int = 32
     max_samples: int | None = None
     device: str = "cpu"
-    num_threads: int = 2
+    num_threads: int = 1           # baselines are many small tensor ops: 1 thread avoids spin-wait overhead
 
 
 def _chw(a: np.ndarray) -> torch.Tensor:

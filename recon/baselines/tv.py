@@ -178,14 +178,17 @@ def tv_deconvolve(image, psf, mu: float = 2000.0, beta: float = 1.0, gamma: floa
             u2 = u2 + gp - z2
         else:
             gp = z2
-        # residuals (Boyd et al. 2011, eq. 3.12-3.13): primal Kx - z, dual ρ Kᵀ(z - z_old)
-        r_p = math.sqrt(float(((g - z1) ** 2).sum() + ((gp - z2) ** 2).sum()))
-        r_d = rho_ * float(torch.linalg.vector_norm(_K_T(z1 - z1_old, z2 - z2_old, pairs)))
-        scale_p = max(math.sqrt(float((g**2).sum() + (gp**2).sum())), math.sqrt(float((z1**2).sum() + (z2**2).sum())), 1e-300)
-        scale_d = max(rho_ * float(torch.linalg.vector_norm(_K_T(u1, u2, pairs))), 1e-300)
-        res_ok = r_p <= res_tol * scale_p + 1e-12 and r_d <= res_tol * scale_d + 1e-12
         f = tv_objective(x, b, P, mu, beta, gamma)
         rel = abs(f - prev) / max(abs(f), 1e-300)
+        res_ok = False
+        if adapt_rho or (tol > 0 and k + 1 >= min_iters and rel < tol):
+            # residuals (Boyd et al. 2011, eq. 3.12-3.13): primal Kx - z, dual ρ Kᵀ(z - z_old)
+            r_p = math.sqrt(float(((g - z1) ** 2).sum() + ((gp - z2) ** 2).sum()))
+            r_d = rho_ * float(torch.linalg.vector_norm(_K_T(z1 - z1_old, z2 - z2_old, pairs)))
+            scale_p = max(math.sqrt(float((g**2).sum() + (gp**2).sum())),
+                          math.sqrt(float((z1**2).sum() + (z2**2).sum())), 1e-300)
+            scale_d = max(rho_ * float(torch.linalg.vector_norm(_K_T(u1, u2, pairs))), 1e-300)
+            res_ok = r_p <= res_tol * scale_p + 1e-12 and r_d <= res_tol * scale_d + 1e-12
         res.objective.append(f)
         res.rel_change.append(rel)
         res.time_s.append(time.perf_counter() - t0)

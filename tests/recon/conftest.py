@@ -7,7 +7,7 @@ import warnings
 import pytest
 import torch
 
-torch.set_num_threads(int(os.environ.get("RECON_TEST_THREADS", "2")))
+torch.set_num_threads(int(os.environ.get("RECON_TEST_THREADS", "1")))
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,42 @@
+"""Must show (issue 6): on the synthetic 32 train / 8 test set of 128² frames, a short CPU training
+of a small U-Net, Wiener and cross-channel TV each improve the mean linear PSNR over the raw
+capture on the test frames by at least ``MARGIN_DB`` (fixed seeds: deterministic, not flaky).
+
+Measured on this set (seed 0): capture ≈ 29.0 dB; see the assertion messages for the run's numbers.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from recon.config import config_from_dict
+from recon.eval import EvalOptions, evaluate
+from recon.train import train
+
+MARGIN_DB = 0.5
+
+
+def test_unet_wiener_tv_beat_the_capture(must_show_set, tmp_path):
+    cfg = config_from_dict({
+        "method": "unet",
+        "run": {"name": "tiny_unet", "out_dir": str(tmp_path / "run"), "steps": 60, "log_every": 10,
+                "val_every": 60, "ckpt_every": 60, "progress": False, "seed": 0, "num_threads": 1},
+        "data": {"root": str(must_show_set), "crop_px": 64, "batch_size": 4, "val_split": "test"},
+        "generator": {"base_channels": 16, "depth": 3, "dropout": 0.0},
+        "loss": {"l1": 1.0},
+        "optim": {"lr": 2e-3, "decay_start": 100000},
+    })
+    train(cfg)
+    res = evaluate(must_show_set, ["capture", "wiener", "tv"], [str(tmp_path / "run" / "checkpoints" / "last.pt")],
+                   tmp_path / "eval", EvalOptions(tv_iters=150, tv_tol=1e-3, worst_k=2))
+    s = res["summary"]
+    base = s["capture"]["psnr_linear"][0]
+    gains = {m: s[m]["psnr_linear"][0] - base for m in s}
+    print(json.dumps({m: round(g, 3) for m, g in gains.items()}), "capture", round(base, 3))
+    for m in ("wiener", "tv", "model:tiny_unet"):
+        assert gains[m] > MARGIN_DB, (m, gains, base)
+    # the table shows it
+    md = (tmp_path / "eval" / "summary.md").read_text()
+    assert "model:tiny_unet" in md and "ΔPSNR vs capture" in md
+    assert np.isfinite(base) and s["capture"]["n"] == 8
