@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import DatasetConfig
+from .config import ConfigError, DatasetConfig
 from .sources import SourceFile
 
-__all__ = ["SPLITS", "SampleSpec", "assign_splits", "sample_rng", "draw_variations", "plan_samples"]
+__all__ = ["SPLITS", "SampleSpec", "assign_splits", "sample_rng", "draw_variations", "session_call", "plan_samples"]
 
 SPLITS = ("train", "val", "test")
 
@@ -79,10 +79,10 @@ def draw_variations(cfg: DatasetConfig, sample_id: str) -> tuple[dict, dict, int
 
     Returns
     -------
-    overrides : dict
+    variation : dict
         ``exposure_s``, ``iso``, ``noise``, ``display_shift_mm`` [x, y], ``display_rotation_deg``
         (roll about the optical axis), ``display_yaw_deg`` (about +y), ``display_distance_offset_mm``
-        (passed to the renderer's ``capture``; see :mod:`simcapture.dataset.renderers` for the mapping).
+        (how they reach the renderer: :func:`session_call`).
     crop : dict
         ``{"scale", "u", "v"}``: see :func:`simcapture.dataset.sources.crop_box`.
     seed : int
@@ -109,6 +109,50 @@ def draw_variations(cfg: DatasetConfig, sample_id: str) -> tuple[dict, dict, int
     return overrides, crop, seed
 
 
+#: Pose variations -> the render stage's scene parameters (simcapture.render.params), which need
+#: a new CaptureSession: for ``trace``/``fast`` they are session defines, not per-capture overrides.
+_POSE_DEFINES = {"display_shift_mm": ("display_x", "display_y"), "display_yaw_deg": "display_yaw",
+                 "display_distance_offset_mm": "display_distance"}
+#: What CaptureSession.capture accepts per sample without reloading (render.session.PER_CAPTURE_OVERRIDES).
+_SESSION_OVERRIDES = ("exposure_s", "iso")
+
+
+def _scene_base(scene: str, defines: dict[str, str]) -> dict[str, float]:
+    from simcapture.render.params import read_defaults
+
+    vals = dict(read_defaults(scene))
+    vals.update(defines)
+    return {k: float(vals.get(k, 0.0)) for k in ("display_x", "display_y", "display_yaw", "display_distance")}
+
+
+def session_call(method: str, scene: str, defines: dict[str, str], variation: dict,
+                 base: dict[str, float] | None = None) -> tuple[dict, dict]:
+    """Split one sample's drawn variation into ``(session defines, capture overrides)`` for ``method``.
+
+    ``analytic`` takes the whole variation per capture. ``trace``/``fast`` take exposure and ISO per
+    capture; the display pose becomes scene parameters (absolute, from the scene's defaults plus the
+    drawn offsets) and so a session of its own whenever a pose variation is non-zero. Roll about the
+    optical axis and switching sensor noise off have no render-stage parameter: refused.
+    """
+    if method == "analytic":
+        return dict(defines), dict(variation)
+    if variation.get("display_rotation_deg"):
+        raise ConfigError("variations.rotation_deg: the trace/fast renderers have no display roll about the optical "
+                          "axis; set it to 0 (use yaw_deg) or use render.method = 'analytic'")
+    if not variation.get("noise", True):
+        raise ConfigError("sensor.noise = false: the trace/fast renderers always simulate sensor noise")
+    out = dict(defines)
+    dx, dy = variation.get("display_shift_mm", (0.0, 0.0))
+    pose = {"display_x": dx, "display_y": dy, "display_yaw": variation.get("display_yaw_deg", 0.0),
+            "display_distance": variation.get("display_distance_offset_mm", 0.0)}
+    if any(pose.values()):
+        base = base if base is not None else _scene_base(scene, defines)
+        for k, off in pose.items():
+            if off:
+                out[k] = repr(base[k] + float(off))
+    return out, {k: variation[k] for k in _SESSION_OVERRIDES if k in variation}
+
+
 def plan_samples(cfg: DatasetConfig, sources: list[SourceFile], scene_hashes: dict[str, str] | None = None) -> list[SampleSpec]:
     """All samples of a (path-resolved) configuration, in a fixed order grouped by render session."""
     r = cfg.render
@@ -120,13 +164,17 @@ def plan_samples(cfg: DatasetConfig, sources: list[SourceFile], scene_hashes: di
     # Session-major order: a worker that gets consecutive samples keeps one session loaded.
     for scene in r.scenes:
         for lens in r.lenses:
-            defines = dict(defines_base, lens=lens, spp=str(r.spp), resolution=f"{r.film_width_px}x{r.film_height_px}")
+            lens_defines = dict(defines_base, lens=lens, spp=str(r.spp), resolution=f"{r.film_width_px}x{r.film_height_px}")
             if r.bands:
-                defines["bands"] = r.bands
+                lens_defines["bands"] = r.bands
+            base = None
+            if r.method != "analytic" and any((cfg.variations.shift_mm, cfg.variations.yaw_deg, cfg.variations.distance_mm)):
+                base = _scene_base(scene, lens_defines)
             for src in sources:
                 for rep in range(cfg.job.repeats):
                     sample_id = f"{index:06d}-{_slug(Path(src.path).stem)}"
-                    overrides, crop, seed = draw_variations(cfg, sample_id)
+                    variation, crop, seed = draw_variations(cfg, sample_id)
+                    defines, overrides = session_call(r.method, scene, lens_defines, variation, base)
                     params = {
                         "method": r.method,
                         "scene": scene,
@@ -134,6 +182,7 @@ def plan_samples(cfg: DatasetConfig, sources: list[SourceFile], scene_hashes: di
                         "lens": lens,
                         "defines": defines,
                         "overrides": overrides,
+                        "variation": variation,
                         "crop": crop,
                         "film_aspect": r.film_width_px / r.film_height_px,
                         "min_size_px": cfg.sources.min_size_px,

@@ -45,12 +45,18 @@ def _session(method: str):
         except ImportError as exc:
             raise RuntimeError(f"render.method {method!r} needs simcapture.render.CaptureSession, which cannot be "
                                f"imported here ({exc}); use method 'analytic' or install the render stage") from None
-        return _SessionAdapter(CaptureSession(scene, defines=dict(defines, method=method)))
+        session = CaptureSession(scene, defines=dict(defines), method=method)
+        if method == "fast" and hasattr(session, "_fast_renderer"):
+            # The PSF map (minutes) is otherwise built inside the first capture; build it here so it
+            # counts as session load, which the worker keeps, and not as the first sample's render.
+            session._fast_renderer()
+        return _SessionAdapter(session)
     return make
 
 
 class _SessionAdapter:
-    """Maps the dataset's per-sample overrides onto :class:`simcapture.render.CaptureSession`."""
+    """A loaded :class:`simcapture.render.CaptureSession`; the plan already put the display pose into
+    the session's defines and left only its per-capture overrides (``exposure_s``, ``iso``)."""
 
     def __init__(self, session):
         self.session = session

@@ -94,10 +94,13 @@ def get_renderer(method: str, scene: str, defines: dict) -> tuple[object, float]
         _SESSIONS.move_to_end(key)
         return _SESSIONS[key], 0.0
     t0 = time.perf_counter()
+    renderer = make_renderer(method, scene, defines)
     if _THREADS and method in ("trace", "fast"):
+        # Workers share the cores: each renders with cores/workers threads. Set only after the scene
+        # is loaded: with drjit 1.5 / mitsuba 3.9.1, set_thread_count(1) *before* the first scene
+        # load deadlocks that load (measured here).
         import drjit as dr
         dr.set_thread_count(_THREADS)
-    renderer = make_renderer(method, scene, defines)
     _SESSIONS[key] = renderer
     while len(_SESSIONS) > _MAX_SESSIONS:
         _SESSIONS.popitem(last=False)
@@ -124,6 +127,18 @@ def data_digest(files: dict[str, dict]) -> str:
         if not name.endswith(".json"):
             h.update(f"{name}:{files[name]['sha256']}\n".encode())
     return h.hexdigest()
+
+
+def _point_record_at_final_folder(tmp: Path, final: Path) -> None:
+    """The renderer's ``capture.json`` names the folder it wrote into: the temporary one. Rewrite it
+    (atomically) to name the sample's final folder, where the files will be after the commit."""
+    cj = tmp / "capture.json"
+    if not cj.is_file():
+        return
+    text = cj.read_text()
+    if str(tmp) in text:
+        with io.atomic_path(cj) as t:
+            t.write_text(text.replace(str(tmp), str(final)))
 
 
 def run_sample(task: dict) -> dict:
@@ -181,7 +196,14 @@ def run_sample(task: dict) -> dict:
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
         return finish(error=f"render error: {tb}", render_time_s=time.perf_counter() - t_render)
     render_time = time.perf_counter() - t_render
-    files = file_digests(tmp)
+    try:
+        _point_record_at_final_folder(tmp, Path(task["staging"]) / task["sample_id"])
+        files = file_digests(tmp)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if is_fatal_output_error(exc):
+            raise fatal_output_error(exc, f"writing sample {task['sample_id']} failed") from None
+        raise
     mc = record.get("mc_rel_error") if isinstance(record, dict) else None
     out = dict(status="done", files=files, mc_rel_error=mc, render_time_s=render_time)
     if task.get("ship"):
