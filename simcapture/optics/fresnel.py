@@ -23,7 +23,7 @@ Real geometry at each boundary (in the meridional plane, ``u`` = depth into the 
 
 Every piece is a height function of r (the draft must be > 0), so the folded surface is a continuous,
 piecewise-smooth ``h(r)`` with a corner only at each crest. The tracer brackets its first crossing on
-many samples per ray (``n_bracket``); the mesh duplicates the crest rings.
+samples at every piece boundary it crosses (``breakpoints_mm``); the mesh duplicates the crest rings.
 
 ``zones()`` reports per zone: radii, depth, riser and fillet widths; ``lost_area_fraction`` the
 fraction of the aperture area ``pi r_max^2`` covered by risers and fillets.
@@ -123,7 +123,7 @@ class FresnelSurface(Geometry):
     fillet_radius_mm: float
     spec: dict = field(default_factory=dict)
     name: str = ""
-    n_bracket: int = 64
+    n_bracket: int = 64  # only used if breakpoints_mm were unavailable
 
     def __post_init__(self):
         self._build()
@@ -207,6 +207,11 @@ class FresnelSurface(Geometry):
         st(self, "_zones", tuple(zones))
 
     # ---- geometry interface ---------------------------------------------------------------------
+    @property
+    def breakpoints_mm(self) -> np.ndarray:
+        """Radii where the height function changes formula (the tracer samples each piece)."""
+        return self._ra[1:]
+
     def _eval_pieces(self, idx, r):
         s = self.sign
         h_b, h1_b, h2_b = self.base.eval(r)
@@ -228,6 +233,27 @@ class FresnelSurface(Geometry):
             h1[ris] = -s / self._tan
             h2[ris] = 0.0
         return h, h1, h2
+
+    def eval01(self, r):
+        """``(h, dh/dr)`` without the second derivative (the tracer's inner loop)."""
+        r = np.asarray(r, dtype=np.float64)
+        idx = np.clip(np.searchsorted(self._ra, r, side="right") - 1, 0, len(self._ra) - 1)
+        s = self.sign
+        h, h1 = self.base.eval01(r)
+        h = h - self._off[idx]
+        kind = self._kinds[idx]
+        arc = kind == 1
+        if arc.any():
+            rho = self.fillet_radius_mm
+            dr = r[arc] - self._cr[idx[arc]]
+            q = np.sqrt(np.maximum(rho * rho - dr * dr, 1e-30))
+            h[arc] = s * (self._cu[idx[arc]] + q)
+            h1[arc] = s * (-dr / q)
+        ris = kind == 2
+        if ris.any():
+            h[ris] = s * (self._rk[idx[ris]] - r[ris]) / self._tan
+            h1[ris] = -s / self._tan
+        return h, h1
 
     def eval(self, r):
         r = np.asarray(r, dtype=np.float64)

@@ -8,9 +8,11 @@ Outline of :func:`trace_rays`, for every surface in order:
 1. **Bracket.** The surface lies in the slab ``z_v + [h_min, h_max]`` over its clear aperture. The
    ray parameters where the ray enters and leaves that slab bound every possible hit. ``F(t) =
    z(t) - z_v - h(r(t))`` is negative before the surface and positive after it (the height function
-   is continued C1-linearly beyond the aperture, so F is finite everywhere). ``geometry.n_bracket``
-   samples of F along the bracket locate the *first* sign change (folded Fresnel surfaces use many
-   samples: a ray may cross a riser inside the slab).
+   is continued C1-linearly beyond the aperture, so F is finite everywhere). F is sampled at the
+   slab ends and, for piecewise (folded Fresnel) surfaces, at every crossing of a piece-boundary
+   radius (risers, fillets, crests: ``geometry.breakpoints_mm``), at the ray's closest approach to
+   the axis and at the midpoints between them, so each sample interval lies on one smooth piece;
+   the first interval where F turns positive holds the first hit.
 2. **Solve.** Safeguarded Newton on F inside that bracket: a Newton step that leaves the bracket,
    or a non-increasing F, falls back to bisection; stops at |F| < 1e-12 mm.
 3. **Clip.** Hits beyond the clear semi-aperture are clipped (``clipped``), as are rays that cross
@@ -199,29 +201,76 @@ def intersect_surface(surface: Surface, p: np.ndarray, d: np.ndarray):
         if rest.size == 0:
             return t_out, hit, h1_out
     # general path (the rest): bracket the first crossing, then safeguarded Newton
-    t2, h2, s2 = _bracketed(F, tuple(x[rest] for x in args), ta[rest], tb[rest], k, zv)
+    a_rest = tuple(x[rest] for x in args)
+    if hasattr(geom, "breakpoints_mm"):
+        t_s = _piece_samples(a_rest, ta[rest], tb[rest], geom.breakpoints_mm)
+    else:
+        t_s = ta[rest][:, None] + (tb[rest] - ta[rest])[:, None] * np.linspace(0.0, 1.0, k)[None, :]
+    t2, h2, s2 = _bracketed(F, a_rest, t_s, zv)
     t_out[rest] = t2
     hit[rest] = h2
     h1_out[rest] = s2
     return t_out, hit, h1_out
 
 
-def _bracketed(F, args, ta, tb, k, zv):
-    n = len(ta)
-    # 1. locate the first sign change of F on k samples across the slab
-    t_lo = ta.copy()
-    f_lo = F(ta, *args)[0]
-    t_hi = tb.copy()
+def _piece_samples(args, ta, tb, breaks):
+    """Sample parameters along each ray through the slab of a piecewise surface: the slab ends, the
+    closest approach to the axis, every crossing of a piece boundary radius, and the midpoints
+    between them. Between two samples F is one smooth piece, so the first sign change is found."""
+    px, py, _, dx, dy, _ = args
+    a = dx * dx + dy * dy
+    b = 2 * (px * dx + py * dy)
+    c0 = px * px + py * py
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ts = np.where(a > 0, -b / (2 * np.where(a > 0, a, 1.0)), ta)
+    ts = np.clip(ts, ta, tb)
+
+    def rad(t):
+        return np.sqrt(np.maximum(a * t * t + b * t + c0, 0.0))
+
+    ra, rb, rs = rad(ta), rad(tb), rad(ts)
+    rmin = np.minimum(np.minimum(ra, rb), rs)
+    rmax = np.maximum(ra, rb)
+    brk = np.asarray(breaks)
+    j0 = np.searchsorted(brk, rmin)
+    j1 = np.searchsorted(brk, rmax)
+    cnt = j1 - j0
+    J = int(cnt.max()) if len(cnt) else 0
+    cols = [ta, tb, ts]
+    for kk in range(J):
+        valid = kk < cnt
+        rho = brk[np.minimum(j0 + kk, len(brk) - 1)]
+        disc = b * b - 4 * a * (c0 - rho * rho)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+            for sgn in (-1.0, 1.0):
+                t = (-b + sgn * sq) / (2 * a)
+                ok = valid & np.isfinite(t) & (t > ta) & (t < tb)
+                cols.append(np.where(ok, t, tb))
+    pts = np.sort(np.column_stack(cols), axis=1)
+    mids = 0.5 * (pts[:, 1:] + pts[:, :-1])
+    out = np.empty((len(ta), 2 * pts.shape[1] - 1))
+    out[:, 0::2] = pts
+    out[:, 1::2] = mids
+    return out
+
+
+def _bracketed(F, args, t_s, zv):
+    """First sign change of F over the samples ``t_s`` (N, K), then safeguarded Newton in it."""
+    n, k = t_s.shape
+    # 1. locate the first sign change of F along the samples
+    t_lo = t_s[:, 0].copy()
+    f_lo = F(t_lo, *args)[0]
+    t_hi = t_s[:, -1].copy()
     found = np.zeros(n, dtype=bool)
     started_past = f_lo > 0  # already behind the surface at the slab entry: no hit
-    prev_t, prev_f = ta, f_lo
+    prev_t, prev_f = t_lo, f_lo
     for j in range(1, k):
-        tj = tb if j == k - 1 else ta + (tb - ta) * (j / (k - 1))
+        tj = t_s[:, j]
         fj = F(tj, *args)[0]
         new = ~found & (fj > 0) & (prev_f <= 0)
-        if k > 2:
-            t_lo = np.where(new, prev_t, t_lo)
-            t_hi = np.where(new, tj, t_hi)
+        t_lo = np.where(new, prev_t, t_lo)
+        t_hi = np.where(new, tj, t_hi)
         found |= new
         prev_t, prev_f = tj, fj
     found &= ~started_past

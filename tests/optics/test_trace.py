@@ -161,3 +161,30 @@ def test_bad_ray_arrays():
         trace_rays(lens, np.zeros((1, 3)), np.zeros((1, 3)), LAM)
     with pytest.raises(ValueError, match="finite"):
         trace_rays(lens, [[np.nan, 0, 0]], [[0, 0, 1.0]], LAM)
+
+
+def test_folded_intersection_matches_dense_scan():
+    # first crossing on a folded surface vs a brute-force scan of F on 1500 samples across the slab
+    from simcapture.optics.focus import field_rays
+    from simcapture.optics.trace import intersect_surface
+
+    lens = get_lens("peng2019_3mm_folded")
+    s0 = lens.surfaces[0]
+    g = s0.geometry
+    for field in (0.0, 26.5):
+        o, d, _ = field_rays(lens, field, 1200.0, 800)
+        t, hit, _ = intersect_surface(s0, o, d)
+        lo, hi = g.sag_range(s0.semi_aperture_mm)
+        ta = (lo - 1e-9 - o[:, 2]) / d[:, 2]
+        tb = (hi + 1e-9 - o[:, 2]) / d[:, 2]
+        ts = ta[:, None] + (tb - ta)[:, None] * np.linspace(0, 1, 1500)[None]
+        x = o[:, 0:1] + ts * d[:, 0:1]
+        y = o[:, 1:2] + ts * d[:, 1:2]
+        F = o[:, 2:3] + ts * d[:, 2:3] - g.eval_ext(np.hypot(x, y), s0.semi_aperture_mm)[0]
+        first = np.argmax(F > 0, axis=1)
+        has = (F > 0).any(axis=1)
+        assert np.array_equal(has, hit)
+        t_ref_lo = ts[np.arange(len(ts)), np.maximum(first - 1, 0)]
+        t_ref_hi = ts[np.arange(len(ts)), first]
+        inside = (t >= t_ref_lo - 1e-9) & (t <= t_ref_hi + 1e-9)
+        assert inside[hit].mean() > 0.995  # (a ray may graze a crest between two scan samples)
