@@ -94,6 +94,8 @@ def ring_layout(shape: tuple[int, int], n_rings: int = 3, disc_fraction: float =
     cx, cy = centre_xy_px if centre_xy_px is not None else ((W - 1) / 2.0, (H - 1) / 2.0)
     r_max = max(math.hypot(x - cx, y - cy) for x in (0, W - 1) for y in (0, H - 1)) + 1.0
     edges = tuple(np.linspace(disc_fraction * r_max, r_max, n_rings + 1).tolist())
+    # small images: shrink the blending band so that each ring keeps >= 2 overlaps of width
+    overlap_px = min(overlap_px, 0.5 * min(np.diff(edges).min(), edges[0]))
     return RingLayout((H, W), (cx, cy), edges, overlap_px, context_px)
 
 
