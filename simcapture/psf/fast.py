@@ -43,7 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from simcapture.psf.maps import PSFMap, PSFMapError, compute_psf_map
-from simcapture.psf.svconv import LowRankSVPSF, low_rank_operator, node_weights, pixel_polar, polar_nodes
+from simcapture.psf.svconv import SplitSVPSF, pixel_polar, polar_nodes, split_operator
 
 __all__ = ["FilmGrid", "PanelGeometry", "FastSettings", "FastRenderer", "render_bands"]
 
@@ -123,6 +123,11 @@ class FastSettings:
     max_interfaces : lens crossings allowed on the mesh (the ``lensfollow`` integrator's
         ``max_depth - 1``; the scene default max_depth 5 -> 4).
     sag_tolerance_mm : mesh tessellation tolerance (the renderer's default).
+    core_half_px : half-width of the PSF core applied at full resolution (the rest, the tail, is
+        applied on a grid binned ``tail_factor`` x ``tail_factor``; see
+        :class:`~simcapture.psf.svconv.SplitSVPSF`).
+    tail_factor : odd binning factor of the tail grid (1: no split).
+    tail_max_rank : cap on the tail's eigen-PSFs (None: ``max_rank``).
     """
 
     n_rings: int = 10
@@ -137,8 +142,15 @@ class FastSettings:
     tracer: str = "auto"
     max_interfaces: int = 4
     sag_tolerance_mm: float = 1e-4
+    core_half_px: int = 12
+    tail_factor: int = 3
+    tail_max_rank: int | None = None
 
     def __post_init__(self):
+        if not (isinstance(self.tail_factor, (int, np.integer)) and self.tail_factor >= 1 and self.tail_factor % 2 == 1):
+            raise ValueError(f"FastSettings.tail_factor must be an odd integer >= 1, got {self.tail_factor!r}")
+        if not (isinstance(self.core_half_px, (int, np.integer)) and self.core_half_px >= 1):
+            raise ValueError(f"FastSettings.core_half_px must be an integer >= 1, got {self.core_half_px!r}")
         if self.tracer not in ("auto", "mesh", "numpy"):
             raise ValueError(f"FastSettings.tracer must be 'auto', 'mesh' or 'numpy', got {self.tracer!r}")
         if not (isinstance(self.n_rings, (int, np.integer)) and self.n_rings >= 2):
@@ -277,7 +289,7 @@ class FastRenderer:
         self.half_px, self.pad_px = half, pad
         self.shape_padded = (film.height_px + 2 * pad, film.width_px + 2 * pad)
         self.center_padded = ((self.shape_padded[1] - 1) / 2, (self.shape_padded[0] - 1) / 2)
-        self.operators: list[LowRankSVPSF] = []
+        self.operators: list[SplitSVPSF] = []
         self.captured_energy = np.zeros((lam.size, m.n_fields))
         self._src_coords = []
         rad_px, phi = pixel_polar(self.shape_padded, self.center_padded)
@@ -289,13 +301,25 @@ class FastRenderer:
                 raise PSFMapError(f"traced image heights of band {b} are not increasing: {ring_px.tolist()}")
             arc = s.arc_spacing_px or float(np.mean(np.diff(ring_px)))
             nodes = polar_nodes(ring_px, arc)
-            kern = np.stack([m.kernel(b, int(i), pixel_pitch_um=film.pixel_pitch_um, half_px=half, angle_rad=float(a))
-                             for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
+            split = s.tail_factor > 1 and half > s.core_half_px + s.tail_factor
+            if split:
+                pairs = [m.split_kernels(b, int(i), pixel_pitch_um=film.pixel_pitch_um, core_half_px=s.core_half_px,
+                                         half_px=half, factor=s.tail_factor, angle_rad=float(a))
+                         for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)]
+                core = np.stack([q[0] for q in pairs])
+                tail = np.stack([q[1] for q in pairs])
+                del pairs
+            else:
+                core = np.stack([m.kernel(b, int(i), pixel_pitch_um=film.pixel_pitch_um, half_px=half,
+                                          angle_rad=float(a)) for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
+                tail = None
             for f in range(m.n_fields):
-                self.captured_energy[b, f] = float(kern[nodes.first_node(f)].sum())
-            w = node_weights(nodes, self.shape_padded, self.center_padded)
-            op = low_rank_operator(kern, w, self.shape_padded, rel_tol=s.rank_tol, max_rank=s.max_rank)
-            op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1)
+                j = nodes.first_node(f)
+                self.captured_energy[b, f] = float(core[j].sum() + (tail[j].sum() if tail is not None else 0.0))
+            op = split_operator(core, tail, nodes, self.shape_padded, self.center_padded, factor=s.tail_factor,
+                                rel_tol=s.rank_tol, max_rank=s.max_rank, tail_max_rank=s.tail_max_rank)
+            op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1,
+                           core_rank=op.core.rank, tail_rank=op.tail.rank if op.tail is not None else 0)
             self.operators.append(op)
             # source geometry: display height of each padded film pixel (inverse distortion of this
             # band, extended linearly beyond the outermost traced field) and P/J there

@@ -250,6 +250,32 @@ class PSFMap:
             w = np.concatenate([w, w]) * 0.5
         return splat_bilinear(u * c - v * s, u * s + v * c, w, int(half_px))
 
+    def split_kernels(self, band: int, fld: int, *, pixel_pitch_um: float, core_half_px: int, half_px: int,
+                      factor: int, angle_rad: float = 0.0, taper_px: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+        """Core kernel ``(2c+1)²`` on the film grid and tail kernel on the ``factor``-binned grid.
+
+        Each ray's weight is split by the window ``w(|d|)`` of its offset (1 in the core, linear to 0
+        at ``core_half_px``): ``w`` goes to the core (tent splat, film pixels), ``1 - w`` to the tail
+        (tent splat, coarse pixels of ``factor`` film pixels; half-width ``ceil(half_px/factor)``).
+        The two sums add up to :meth:`kernel`'s energy.
+        """
+        from simcapture.psf.svconv import core_tail_window
+
+        self._check(band, fld)
+        p = pixel_pitch_um * 1e-3
+        u = self.radial_mm[band, fld].astype(np.float64) / p
+        v = self.tangential_mm[band, fld].astype(np.float64) / p
+        w = self.weight[band, fld].astype(np.float64)
+        u = np.concatenate([u, u])
+        v = np.concatenate([v, -v])
+        w = np.concatenate([w, w]) * 0.5
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        dx, dy = u * c - v * s, u * s + v * c
+        win = core_tail_window(np.hypot(dx, dy), core_half_px, taper_px)
+        core = splat_bilinear(dx, dy, w * win, int(core_half_px))
+        tail = splat_bilinear(dx / factor, dy / factor, w * (1.0 - win), int(math.ceil(half_px / factor)))
+        return core, tail
+
     def encircled_energy(self, band: int, fld: int, radius_px, *, pixel_pitch_um: float,
                          center: str = "centroid") -> np.ndarray:
         """Fraction of the PSF's energy within ``radius_px`` of its energy centroid (exact, from the rays).

@@ -56,6 +56,10 @@ __all__ = [
     "low_rank_operator",
     "brute_force_sv_convolution",
     "pixel_polar",
+    "bin_kernels",
+    "SplitSVPSF",
+    "split_operator",
+    "core_tail_window",
 ]
 
 
@@ -279,3 +283,105 @@ def brute_force_sv_convolution(source: np.ndarray, kernel_at: Callable[[float, f
                 continue
             out[i:i + 2 * rk + 1, j:j + 2 * rk + 1] += src[i, j] * kernel_at(rad[i, j], phi[i, j])
     return out[rk:rk + h, rk:rk + w]
+
+
+def bin_kernels(kernels: np.ndarray, factor: int) -> np.ndarray:
+    """Sum kernels into coarse offsets ``D = round(d / factor)`` (odd ``factor``): ``(N, 2Rc+1, 2Rc+1)``.
+
+    Light from a coarse block's centre that lands at fine offset ``d`` is assigned to the block at
+    coarse offset ``D``; energy is conserved exactly, positions to within half a coarse pixel.
+    """
+    f = int(factor)
+    if f < 1 or f % 2 != 1:
+        raise ValueError(f"factor must be an odd positive integer, got {factor!r}")
+    n, size, _ = kernels.shape
+    r = (size - 1) // 2
+    rc = int(np.floor(r / f + 0.5))
+    d = np.arange(-r, r + 1)
+    idx = np.floor(d / f + 0.5).astype(np.int64) + rc              # coarse index of each fine offset
+    m = np.zeros((2 * rc + 1, size))
+    m[idx, np.arange(size)] = 1.0
+    return np.einsum("ia,nab,jb->nij", m, kernels, m)
+
+
+@dataclass
+class SplitSVPSF:
+    """Core + tail spatially varying PSF: sharp core at full resolution, smooth tail on a coarse grid.
+
+    The thin-plate lens' PSF is a sharp peak (a few pixels) on a wide, slowly varying tail (hundreds
+    of pixels). One full-resolution operator would need FFTs of the image padded by the tail's
+    width for every eigen-PSF. Split with a smooth window ``w(r)`` (1 inside, linear to 0 at
+    ``core_half_px``): the core ``w·h`` is applied at full resolution with small FFTs; the tail
+    ``(1-w)·h`` is binned ``factor x factor`` (:func:`bin_kernels`), applied to the block-summed source
+    on the coarse grid and interpolated back (bilinear, divided by ``factor²``). Both parts use the
+    same polar-ring interpolation; the split itself is exact, the tail is blurred by about one
+    coarse pixel (``factor`` px), which a smooth tail does not notice.
+    """
+
+    core: LowRankSVPSF
+    tail: LowRankSVPSF | None
+    factor: int
+    shape: tuple[int, int]
+
+    @property
+    def rank(self) -> int:
+        return self.core.rank + (self.tail.rank if self.tail is not None else 0)
+
+    @property
+    def rel_residual(self) -> float:
+        return max(self.core.rel_residual, self.tail.rel_residual if self.tail is not None else 0.0)
+
+    @property
+    def n_nodes(self) -> int:
+        return self.core.n_nodes
+
+    @property
+    def info(self) -> dict:
+        return self.core.info
+
+    def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
+        out = self.core.apply(source, workers=workers)
+        if self.tail is None:
+            return out
+        from scipy import ndimage
+
+        f = self.factor
+        h, w = self.shape
+        hc, wc = self.tail.shape
+        src = np.zeros((hc * f, wc * f))
+        src[:h, :w] = source
+        coarse = src.reshape(hc, f, wc, f).sum(axis=(1, 3))
+        tail_c = self.tail.apply(coarse, workers=workers) / (f * f)
+        rows = (np.arange(h) - (f - 1) / 2) / f
+        cols = (np.arange(w) - (f - 1) / 2) / f
+        rr, cc = np.meshgrid(rows, cols, indexing="ij")
+        return out + ndimage.map_coordinates(tail_c, [rr, cc], order=1, mode="nearest")
+
+
+def core_tail_window(radius_px, core_half_px: float, taper_px: float = 3.0):
+    """The split window ``w(r)``: 1 inside ``core_half_px - taper_px``, linear to 0 at ``core_half_px``."""
+    return np.clip((core_half_px - np.asarray(radius_px, dtype=np.float64)) / taper_px, 0.0, 1.0)
+
+
+def split_operator(core_kernels: np.ndarray, tail_kernels: np.ndarray | None, nodes: PolarNodes,
+                   shape: tuple[int, int], center_px: tuple[float, float], *, factor: int,
+                   rel_tol: float = 1e-3, max_rank: int | None = None,
+                   tail_max_rank: int | None = None) -> SplitSVPSF:
+    """Build a :class:`SplitSVPSF` from a fine core bank and a coarse (``factor``) tail bank.
+
+    ``core_kernels``: ``(N, 2c+1, 2c+1)`` on the film grid; ``tail_kernels``: ``(N, 2t+1, 2t+1)`` on the
+    grid binned ``factor x factor`` (``None``: no tail). E.g. :func:`bin_kernels` of
+    ``(1 - w) h`` and ``w h`` with :func:`core_tail_window`.
+    """
+    w_fine = node_weights(nodes, shape, center_px)
+    core_op = low_rank_operator(core_kernels, w_fine, shape, rel_tol=rel_tol, max_rank=max_rank)
+    if tail_kernels is None:
+        return SplitSVPSF(core_op, None, 1, tuple(shape))
+    f = int(factor)
+    hc, wc = -(-shape[0] // f), -(-shape[1] // f)
+    cc = ((center_px[0] - (f - 1) / 2) / f, (center_px[1] - (f - 1) / 2) / f)
+    coarse_nodes = PolarNodes(nodes.ring_radii_px / f, nodes.sectors, nodes.ring_of_node, nodes.angle_of_node)
+    w_coarse = node_weights(coarse_nodes, (hc, wc), cc)
+    tail_op = low_rank_operator(tail_kernels, w_coarse, (hc, wc), rel_tol=rel_tol,
+                                max_rank=tail_max_rank if tail_max_rank is not None else max_rank)
+    return SplitSVPSF(core_op, tail_op, f, tuple(shape))

@@ -111,3 +111,33 @@ def test_nonfinite_input_is_rejected():
         op.apply(img)
     with pytest.raises(ValueError, match="shape"):
         op.apply(np.ones((7, 8)))
+
+
+def test_core_tail_split_matches_the_full_operator():
+    """Sharp core + wide smooth tail: the split (tail binned 3x3) agrees with the full-resolution result."""
+    from simcapture.psf.svconv import bin_kernels, core_tail_window, split_operator
+    half = 21
+    a = np.arange(-half, half + 1, dtype=np.float64)
+    rr = np.hypot(*np.meshgrid(a, a, indexing="ij"))
+
+    def kernel_at(r, phi):
+        k = 0.3 * gauss_kernel(r, phi, half) + 0.7 * np.exp(-0.5 * (rr / (6 + 6 * r / RMAX)) ** 2)
+        return k / k.sum()
+
+    from skimage import data, transform
+    img = transform.resize(data.camera().astype(float) / 255.0, SHAPE, anti_aliasing=True)
+    nodes = polar_nodes(np.linspace(0, RMAX, 8), arc_spacing_px=5.0)
+    kern = np.stack([kernel_at(nodes.ring_radii_px[i], ang) for i, ang in zip(nodes.ring_of_node, nodes.angle_of_node)])
+    full = low_rank_operator(kern, node_weights(nodes, SHAPE, CENTER), SHAPE, rel_tol=0.0).apply(img)
+    core_half = 6
+    win = core_tail_window(rr, core_half)
+    c0 = half - core_half
+    core = (kern * win)[:, c0:c0 + 2 * core_half + 1, c0:c0 + 2 * core_half + 1]
+    tail = bin_kernels(kern * (1 - win), 3)
+    op = split_operator(core, tail, nodes, SHAPE, CENTER, factor=3, rel_tol=0.0)
+    out = op.apply(img)
+    assert op.tail is not None and op.factor == 3
+    assert _rel_rmse(out, full) < 0.01
+    # interior energy is conserved (the tail's bilinear re-sampling is the only approximation)
+    assert out[15:-15, 15:-15].sum() == pytest.approx(full[15:-15, 15:-15].sum(), rel=3e-3)
+    assert bin_kernels(kern, 3).sum() == pytest.approx(kern.sum(), rel=1e-12)

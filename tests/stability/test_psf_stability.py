@@ -37,10 +37,10 @@ def _fast(lens, film, **kw):
 
 def test_tail_dominated_psf_keeps_its_tail_and_conserves_energy():
     lens = TailLens(44.0, 4.0)
-    film = FilmGrid(48, 40, pixel_pitch_um=40.0)
+    film = FilmGrid(72, 64, pixel_pitch_um=40.0)
     fr = _fast(lens, film, rank_tol=0.0, max_rank=None)
     mag = fr.axial_magnification
-    panel = PanelGeometry(48 * 0.04 / mag, 40 * 0.04 / mag)
+    panel = PanelGeometry(72 * 0.04 / mag, 64 * 0.04 / mag)
     fr.prepare(panel)
     m = fr.psf_map
     ee_peak = m.encircled_energy(0, 0, 1.0, pixel_pitch_um=40.0)
@@ -48,12 +48,14 @@ def test_tail_dominated_psf_keeps_its_tail_and_conserves_energy():
     assert fr.captured_energy.min() >= 0.998            # the adaptive support keeps the wide tail
     assert fr.half_px >= 8
     # a small bright patch in the middle: all its energy is on the film (support << film)
-    disp = np.zeros((40, 48))
-    disp[18:22, 22:26] = 1.0
+    disp = np.zeros((64, 72))
+    disp[30:34, 34:38] = 1.0
     img, info = fr.render_bands(disp[None], panel)
     src = fr.source(0, disp, panel)
     assert np.all(np.isfinite(img)) and img.min() >= 0.0
+    # core (film grid) + tail (binned 3x3): energy conserved to 0.2 % (bilinear re-sampling of the tail)
     assert img.sum() == pytest.approx(src.sum() * fr.captured_energy[0, 0], rel=2e-3)
+    assert fr.operators[0].tail is not None
     assert img.max() < 0.2 * src.max()                  # the peak holds little: the tail spreads it
 
 

@@ -1,0 +1,176 @@
+"""Benchmark: a 9-field x 8-band geometric PSF map of the 3 mm lens, and optiland on the same problem.
+
+Run: ``python benchmarks/psf_map.py [--rays-per-psf 65536]``; writes ``benchmarks/results/psf_map.json``.
+
+1. The map the fast path uses: ``peng2019_3mm_folded`` (deep Fresnel, 23.5 mm), focused by peak energy,
+   display at 1200 mm, 9 display heights from the axis to the 26.5° half-diagonal field, 8 bands of
+   37.5 nm from 400 to 700 nm (centre wavelengths). Timed, with rays traced per second.
+2. Side by side, in the same run, the same geometric PSFs with optiland 0.6.3 and with
+   simcapture: optiland has no folded (Fresnel) surface, so both trace the *unfolded* prescription
+   ``peng2019_3mm`` (20 mm clear aperture, stop plane at the first vertex, the same PMMA index per band
+   handed to optiland as an ideal material). Same fields, bands and rays per PSF; optiland's numba
+   kernels are compiled before timing (the compile time is reported separately). Agreement is
+   shown as centroid image height, RMS spot radius and the L1 distance of the two PSF rasters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from simcapture.io import write_json
+from simcapture.optics import get_lens
+from simcapture.optics.focus import best_focus
+from simcapture.psf.maps import compute_psf_map, splat_bilinear
+
+D_MM = 1200.0
+HALF_DIAG_DEG = 26.5
+PITCH_UM = 5.97
+N_FIELDS = 9
+BAND_EDGES_NM = np.linspace(400.0, 700.0, 9)
+WAVELENGTHS_NM = 0.5 * (BAND_EDGES_NM[1:] + BAND_EDGES_NM[:-1])
+
+
+def optiland_optic(lens, sensor_z_mm: float, wavelength_nm: float):
+    """The simcapture lens as an optiland Optic: object at D, a stop plane at z = 0, the surfaces."""
+    import optiland.backend as be
+    from optiland import optic
+    from optiland.materials import IdealMaterial
+    from optiland.physical_apertures import RadialAperture
+
+    op = optic.Optic()
+    op.surfaces.add(index=0, radius=be.inf, thickness=D_MM)
+    op.surfaces.add(index=1, radius=be.inf, thickness=0.0, is_stop=True)
+    zs = [s.z_vertex_mm for s in lens.surfaces]
+    for i, s in enumerate(lens.surfaces):
+        g = s.geometry
+        th = (zs[i + 1] - zs[i]) if i + 1 < len(zs) else sensor_z_mm - zs[i]
+        mat = "air" if s.material_after.name.lower() == "air" else IdealMaterial(n=float(s.material_after.n(wavelength_nm)))
+        kw = dict(surface_type="even_asphere", conic=g.conic, coefficients=[0.0, *g.aspheric]) if g.aspheric else {}
+        op.surfaces.add(index=2 + i, radius=g.radius_mm, thickness=th, material=mat,
+                        aperture=RadialAperture(r_max=s.semi_aperture_mm), **kw)
+    op.surfaces.add(index=2 + len(lens.surfaces))
+    op.set_aperture(aperture_type="EPD", value=lens.stop.diameter_mm)
+    op.fields.set_type("object_height")
+    op.fields.add(y=0.0)
+    op.fields.add(y=D_MM * math.tan(math.radians(HALF_DIAG_DEG)))
+    op.wavelengths.add(value=wavelength_nm / 1000.0, is_primary=True)
+    return op
+
+
+def optiland_map(lens, sensor_z_mm, heights_mm, n_side):
+    """Trace every (band, field) PSF with optiland; returns per-PSF hits and the trace time."""
+    hits = {}
+    t_trace = 0.0
+    n_rays = 0
+    for b, lam in enumerate(WAVELENGTHS_NM):
+        op = optiland_optic(lens, sensor_z_mm, lam)
+        hmax = heights_mm[-1]
+        for f, h in enumerate(heights_mm):
+            t0 = time.perf_counter()
+            rays = op.trace(0.0, h / hmax, lam / 1000.0, num_rays=n_side, distribution="uniform")
+            t_trace += time.perf_counter() - t0
+            x, y, w = (np.asarray(v, dtype=np.float64) for v in (rays.x, rays.y, rays.i))
+            n_rays += x.size
+            hits[b, f] = (x, y, w)
+    return hits, t_trace, n_rays
+
+
+def psf_stats(x, y, w):
+    ok = w > 0
+    x, y, w = x[ok], y[ok], w[ok]
+    cx, cy = np.average(x, weights=w), np.average(y, weights=w)
+    rms = math.sqrt(np.average((x - cx) ** 2 + (y - cy) ** 2, weights=w))
+    return cx, cy, rms, (x - cx, y - cy, w / w.sum())
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rays-per-psf", type=int, default=65536)
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "psf_map.json"))
+    args = ap.parse_args(argv)
+    heights = np.linspace(0.0, D_MM * math.tan(math.radians(HALF_DIAG_DEG)), N_FIELDS)
+    out = {"rays_per_psf": args.rays_per_psf, "fields_mm": heights.tolist(), "wavelengths_nm": WAVELENGTHS_NM.tolist(),
+           "object_distance_mm": D_MM, "pixel_pitch_um": PITCH_UM}
+
+    # 1. the folded lens' map (what the fast path uses)
+    folded = get_lens("peng2019_3mm_folded")
+    z_f = best_focus(folded, D_MM, criterion="peak").sensor_z_mm
+    t0 = time.perf_counter()
+    mf = compute_psf_map(folded, sensor_z_mm=z_f, object_distance_mm=D_MM, field_heights_mm=heights[1:],
+                         wavelengths_nm=WAVELENGTHS_NM, rays_per_psf=args.rays_per_psf)
+    t_folded = time.perf_counter() - t0
+    out["folded"] = {"lens": folded.name, "sensor_z_mm": z_f, "time_s": t_folded,
+                     "trace_time_s": mf.info["trace_time_s"], "rays_traced": mf.info["rays_traced"],
+                     "rays_per_s": mf.info["rays_traced"] / t_folded,
+                     "ee_1px_3px_on_axis_550nm": mf.encircled_energy(4, 0, [1.0, 3.0], pixel_pitch_um=PITCH_UM).tolist(),
+                     "tir_fraction_max": float((mf.n_tir / mf.n_traced).max())}
+    print(f"[folded] {folded.name}: 9 fields x 8 bands x {mf.info['rays_per_psf']} rays: {t_folded:.2f} s "
+          f"({mf.info['rays_traced'] / t_folded / 1e6:.2f} M rays/s incl. binning)")
+
+    # 2. same problem, unfolded prescription: simcapture vs optiland
+    lens = get_lens("peng2019_3mm")
+    z = best_focus(lens, D_MM, criterion="peak").sensor_z_mm
+    t0 = time.perf_counter()
+    ms = compute_psf_map(lens, sensor_z_mm=z, object_distance_mm=D_MM, field_heights_mm=heights[1:],
+                         wavelengths_nm=WAVELENGTHS_NM, rays_per_psf=args.rays_per_psf)
+    t_ours = time.perf_counter() - t0
+    # optiland: a uniform square grid over the entrance pupil; choose its side so that the number of
+    # rays *inside the pupil* equals ours inside the stop (ours also samples a margin around it)
+    r_stop = 0.5 * lens.stop.diameter_mm
+    inside = args.rays_per_psf * (r_stop / ms.info["entrance_radius_mm"]) ** 2
+    n_side = max(8, int(round(math.sqrt(inside * 4.0 / math.pi))))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")          # numba's pedantic IR warnings on first compile
+        t0 = time.perf_counter()
+        optiland_optic(lens, z, 550.0).trace(0.0, 1.0, 0.55, num_rays=16, distribution="uniform")
+        t_compile = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        hits, t_ol_trace, n_ol = optiland_map(lens, z, heights, n_side)
+        t_ol = time.perf_counter() - t0
+    n_ours = ms.info["rays_traced"]
+    ours_in_stop = int(ms.n_alive.sum())
+    agree = []
+    half = 64
+    for f in range(N_FIELDS):
+        b = 4
+        cx, cy, rms_ol, (dx, dy, w) = psf_stats(*hits[b, f])
+        wo = ms.weight[b, f].astype(float)
+        rms_ours = math.sqrt(np.sum(wo * (ms.radial_mm[b, f].astype(float) ** 2 + ms.tangential_mm[b, f].astype(float) ** 2)))
+        # PSF rasters at the camera pitch, both centred on their centroid (radial axis = -y for optiland)
+        p = PITCH_UM * 1e-3 * (1 + 4 * f)           # coarser raster for the wide outer PSFs
+        k_ol = splat_bilinear(dx / p, -dy / p, w, half) if f else splat_bilinear(dx / p, dy / p, w, half)
+        k_ours = ms.kernel(b, f, pixel_pitch_um=p * 1e3, half_px=half, angle_rad=math.pi / 2, mirror=False)
+        agree.append({"field_mm": heights[f], "image_height_mm_ours": float(ms.image_heights_mm[b, f]),
+                      "image_height_mm_optiland": float(abs(cy)), "rms_radius_um_ours": rms_ours * 1e3,
+                      "rms_radius_um_optiland": rms_ol * 1e3, "raster_pitch_um": p * 1e3,
+                      "psf_l1_distance": float(np.abs(k_ol - k_ours).sum())})
+    out["same_problem"] = {
+        "lens": lens.name, "sensor_z_mm": z, "n_side_optiland": n_side,
+        "simcapture": {"time_s": t_ours, "trace_time_s": ms.info["trace_time_s"], "rays_traced": n_ours,
+                       "rays_in_stop": ours_in_stop, "rays_per_s": n_ours / t_ours},
+        "optiland": {"version": __import__("optiland").__version__, "time_s": t_ol, "trace_time_s": t_ol_trace,
+                     "rays_traced": n_ol, "rays_per_s": n_ol / t_ol, "numba_compile_s": t_compile},
+        "time_ratio_optiland_over_simcapture": t_ol / t_ours,
+        "agreement_550nm_band": agree,
+    }
+    print(f"[same problem] {lens.name} (unfolded, optiland can't fold): simcapture {t_ours:.2f} s "
+          f"({n_ours / t_ours / 1e6:.2f} M rays/s, {ours_in_stop} rays through the stop), optiland {t_ol:.2f} s "
+          f"({n_ol / t_ol / 1e6:.2f} M rays/s, {n_ol} rays; +{t_compile:.1f} s numba compile)")
+    print(f"  time ratio optiland / simcapture = {t_ol / t_ours:.2f}")
+    print("  field_mm  h_ours  h_optiland  rms_ours_um  rms_optiland_um  PSF L1")
+    for a in agree:
+        print(f"  {a['field_mm']:7.1f} {a['image_height_mm_ours']:7.3f} {a['image_height_mm_optiland']:10.3f} "
+              f"{a['rms_radius_um_ours']:11.1f} {a['rms_radius_um_optiland']:15.1f} {a['psf_l1_distance']:7.3f}")
+    write_json(args.out, out)
+    print(f"wrote {args.out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
