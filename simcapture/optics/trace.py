@@ -21,6 +21,12 @@ Outline of :func:`trace_rays`, for every surface in order:
    (``sin^2 theta_t > 1``) is flagged in ``tir``; such rays get the reflected direction, weight 0
    and stop (no NaN: every later value stays finite).
 5. **Weight.** Multiply by the unpolarised Fresnel power transmittance ``(T_s + T_p)/2``.
+6. **Folded surfaces** are not sequential: a ray refracted near a crest runs inside the plate
+   toward the axis and meets the riser of the same boundary from inside (mostly TIR back into the
+   glass); a ray in a groove can re-enter through a riser. After the first hit, rays are followed
+   across the same surface until they leave its slab (refraction with Fresnel weight, or TIR
+   reflection with R = 1), and marked ``stray``. ``tests/optics/test_mesh.py`` checks this against
+   Mitsuba's dielectric on the tessellated lens.
 
 Dead rays keep their last position and direction; ``weight`` is 0 for them.
 
@@ -60,8 +66,9 @@ class TraceResult:
     alive, tir, clipped : (N,) bool
         ``alive`` = neither ``tir`` nor ``clipped``.
     stray : (N,) bool
-        The ray met a riser or a valley fillet of a folded surface (it is not refracted as designed:
-        the Fresnel lens' contrast-loss light). Always False for unfolded lenses.
+        The ray met a riser or a valley fillet of a folded surface, or met a folded surface more
+        than once (it is not refracted as designed: the Fresnel lens' contrast-loss light). Always
+        False for unfolded lenses.
     optical_path_mm : (N,)
         Optical path length sum(n * distance) from the origin to ``positions``.
     n_out : float
@@ -105,11 +112,13 @@ def fresnel_coefficients(n1, n2, cos_i, cos_t):
 
 
 def refract(d: np.ndarray, n: np.ndarray, eta):
-    """Refract unit directions ``d`` (N,3) at unit normals ``n`` (N,3), ``eta = n1/n2``.
+    """Refract unit directions ``d`` (N,3) at unit normals ``n`` (N,3), ``eta = n1/n2`` (scalar or (N,)).
 
     The normal may face either way. Returns ``(t, tir, cos_i, cos_t)``: TIR rays get the reflected
     direction and ``cos_t = 0``.
     """
+    eta = np.asarray(eta, dtype=np.float64)
+    e = eta[:, None] if eta.ndim else eta
     cos_i = np.einsum("ij,ij->i", d, n)
     sgn = np.where(cos_i < 0, -1.0, 1.0)
     nn = n * sgn[:, None]  # normal on the transmitted side
@@ -117,7 +126,7 @@ def refract(d: np.ndarray, n: np.ndarray, eta):
     sin2_t = eta * eta * np.maximum(0.0, 1.0 - cos_i * cos_i)
     tir = sin2_t > 1.0
     cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin2_t))
-    t = eta * d + (cos_t - eta * cos_i)[:, None] * nn
+    t = e * d + (cos_t - eta * cos_i)[:, None] * nn
     if tir.any():
         reflected = d - 2.0 * cos_i[:, None] * nn
         t = np.where(tir[:, None], reflected, t)
@@ -310,6 +319,87 @@ def _bracketed(F, args, t_s, zv):
     return t_out, found, h1_out
 
 
+_MAX_REINTERACTIONS = 6
+
+
+def _folded_reinteractions(surface: Surface, n1, n2, p, d, weight, alive, clipped, stray, opl):
+    """Follow rays that meet a folded surface again before leaving its slab (in place).
+
+    A ray refracted near a crest travels inside the glass toward the axis and meets the riser of
+    the same zone boundary from the inside (mostly total internal reflection back into the glass);
+    a ray leaving through a groove can re-enter the glass through the next riser. Each crossing is
+    refracted (Fresnel transmittance applied) or, under TIR, reflected (R = 1) -- as a renderer that
+    follows the refracted/TIR path does. Such rays are marked ``stray``. A ray that ends on the scene
+    side of the surface, or runs out of re-interactions, is clipped.
+    """
+    geom = surface.geometry
+    zv = surface.z_vertex_mm
+    lo, hi = _slab(surface)
+    rl = surface.semi_aperture_mm
+    idx = np.nonzero(alive)[0]
+    side = np.ones(len(idx))  # +1: on the +z (after) side of the surface, -1: before it
+    for _ in range(_MAX_REINTERACTIONS):
+        if idx.size == 0:
+            break
+        ps, ds = p[idx], d[idx]
+        dz = ds[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_exit = np.where(dz > 1e-15, (zv + hi - ps[:, 2]) / dz,
+                              np.where(dz < -1e-15, (zv + lo - ps[:, 2]) / dz, 1e3))
+        inside = t_exit > 1e-9
+        t0 = np.full(len(idx), 1e-9)
+        args = (ps[:, 0], ps[:, 1], ps[:, 2], ds[:, 0], ds[:, 1], dz)
+
+        def G(t, px, py, pz, dx, dy, dzz, sg):
+            x = px + t * dx
+            y = py + t * dy
+            r = np.hypot(x, y)
+            h, h1 = geom.eval_ext(r, rl)
+            rdot = (x * dx + y * dy) / np.maximum(r, 1e-300)
+            return -sg * (pz + t * dzz - zv - h), -sg * (dzz - h1 * rdot), h1
+
+        t_s = _piece_samples(args, t0, np.maximum(t_exit, 2e-9), geom.breakpoints_mm)
+        t, hit, h1 = _bracketed(G, args + (side,), t_s, zv)
+        hit &= inside
+        if not hit.any():
+            break
+        sel = np.nonzero(hit)[0]
+        gi = idx[sel]
+        q = ps[sel] + ds[sel] * t[sel, None]
+        r = np.hypot(q[:, 0], q[:, 1])
+        inb = r <= rl * (1 + 1e-12)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sr = np.where(r > 0, h1[sel] / np.where(r > 0, r, 1.0), 0.0)
+        g = 1.0 / np.sqrt(1.0 + h1[sel] ** 2)
+        nrm = np.stack([-sr * q[:, 0] * g, -sr * q[:, 1] * g, g], axis=1)
+        sd = side[sel]
+        n_in = np.where(sd > 0, n2, n1)
+        n_tr = np.where(sd > 0, n1, n2)
+        dn, tirs, cos_i, cos_t = refract(ds[sel], nrm, n_in / n_tr)
+        Rs, Rp, Ts, Tp = fresnel_coefficients(n_in, n_tr, cos_i, np.where(tirs, 1.0, cos_t))
+        T = np.where(tirs, 1.0, 0.5 * (Ts + Tp))
+        opl[gi] += np.where(inb, n_in * t[sel], 0.0)
+        p[gi] = np.where(inb[:, None], q, p[gi])
+        d[gi] = np.where(inb[:, None], dn, d[gi])
+        weight[gi] *= np.where(inb, T, 0.0)
+        stray[gi] = True
+        clipped[gi] |= ~inb
+        alive[gi] &= inb
+        side[sel] = np.where(tirs, sd, -sd)
+        keep = np.zeros(len(idx), dtype=bool)
+        keep[sel] = inb
+        idx, side = idx[keep], side[keep]
+    # rays that ended up on the scene side of the surface (reflected away) are lost
+    back = np.nonzero(alive)[0]
+    if back.size:
+        q = p[back]
+        f = q[:, 2] + 1e-9 * d[back, 2] - zv - geom.eval_ext(np.hypot(q[:, 0], q[:, 1]), rl)[0]
+        lost = (f < 0) & (d[back, 2] < 0)
+        clipped[back[lost]] = True
+        alive[back[lost]] = False
+        weight[back[lost]] = 0.0
+
+
 def _check_stop(lens: Lens, p0, p1, d, alive, clipped, final=False):
     """Clip rays whose segment p0 -> p1 (or, if ``final``, the ray beyond p0) crosses the stop plane outside it."""
     zs = lens.stop.z_mm
@@ -422,6 +512,8 @@ def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> Trac
         if hasattr(s.geometry, "is_optical"):
             stray[idx] |= ok & ~s.geometry.is_optical(r)
         alive[idx] = live
+        if hasattr(s.geometry, "breakpoints_mm"):
+            _folded_reinteractions(s, n1, n2, p, d, weight, alive, clipped, stray, opl)
     if lens.stop.z_mm > lens.last_vertex_z_mm:
         _check_stop(lens, p, p, d, alive, clipped, final=True)
     weight = np.where(alive, weight, 0.0)

@@ -71,11 +71,20 @@ def test_lost_area_matches_axial_rays(folded):
     r = 11.75 * np.sqrt(rng.uniform(0, 1, n))
     a = rng.uniform(0, 2 * np.pi, n)
     o = np.column_stack([r * np.cos(a), r * np.sin(a), np.full(n, -1.0)])
-    tr = trace_rays(lens, o, np.tile([0, 0, 1.0], (n, 1)), LAM)
+    from simcapture.optics.trace import intersect_surface
+
+    d = np.tile([0, 0, 1.0], (n, 1))
+    t, hit, _ = intersect_surface(lens.surfaces[0], o, d)
+    q = o + d * t[:, None]
+    first_on_riser_or_fillet = ~lens.surfaces[0].geometry.is_optical(np.hypot(q[:, 0], q[:, 1]))
     lost = lens.surfaces[0].geometry.lost_area_fraction()
-    assert 0.03 < lost["total"] < 0.08  # 17 zones: 5.3 %
+    assert hit.all() and 0.03 < lost["total"] < 0.08  # 17 zones: 5.3 %
     sigma = np.sqrt(lost["total"] * (1 - lost["total"]) / n)
-    assert abs(tr.stray.mean() - lost["total"]) < 4 * sigma
+    assert abs(first_on_riser_or_fillet.mean() - lost["total"]) < 4 * sigma
+    # stray also counts rays that meet a riser from inside the plate after refracting near a crest
+    tr = trace_rays(lens, o, d, LAM)
+    assert tr.stray.mean() > first_on_riser_or_fillet.mean()
+    assert np.all(tr.stray[first_on_riser_or_fillet & tr.alive])
 
 
 def test_deep_zone_focus_offset():

@@ -157,3 +157,40 @@ def test_to_mitsuba_keeps_normals_and_refracts_outward(mono_variant):
     # the geometric and shading normals face the incoming ray (outward = toward the scene here)
     assert float(np.array(si.n.z).ravel()[0]) < -0.99
     assert float(np.array(si.sh_frame.n.z).ravel()[0]) < -0.99
+
+
+@pytest.mark.parametrize("name, tol, max_err", [("peng2019_10mm", 1e-4, 1e-4), ("peng2019_3mm_folded", 1e-3, 2e-3)])
+def test_mitsuba_refraction_through_the_mesh_matches_the_tracer(mono_variant, name, tol, max_err):
+    """Mitsuba's dielectric on the tessellated lens (interpolated analytic normals) bends rays as the
+    exact numpy tracer does; folded lenses included (rays that met no riser / fillet)."""
+    import mitsuba as mi
+
+    from simcapture.optics import lens_from_dict
+    from simcapture.optics.trace import trace_rays
+
+    d = dict(get_lens(name).to_dict())
+    d["surfaces"] = [dict(s) for s in d["surfaces"]]
+    d["surfaces"][0]["material"] = {"name": "n149", "formula": "constant", "n": 1.49}
+    lens = lens_from_dict(d)
+    m = tessellate(lens, tol)
+    mesh = m.to_mitsuba("lens", bsdf=mi.load_dict({"type": "dielectric", "int_ior": 1.49, "ext_ior": 1.0}))
+    scene = mi.load_dict({"type": "scene", "lens": mesh})
+    rng = np.random.default_rng(0)
+    n = 1000
+    r = 11.0 * np.sqrt(rng.uniform(0, 1, n))
+    a = rng.uniform(0, 2 * np.pi, n)
+    o = np.column_stack([r * np.cos(a), r * np.sin(a), np.full(n, -20.0)])
+    dirs = np.column_stack([np.full(n, 0.05), np.full(n, 0.1), np.ones(n)])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*[o[:, i].astype(np.float32) for i in range(3)]),
+                   mi.Vector3f(*[dirs[:, i].astype(np.float32) for i in range(3)]))
+    for _ in range(2):  # enter, leave: sample1 = 0.99 picks transmission (R ~ 4 %)
+        si = scene.ray_intersect(ray)
+        bs, _ = si.bsdf().sample(mi.BSDFContext(), si, mi.Float(0.99), mi.Point2f(0.5, 0.5))
+        wo = si.to_world(bs.wo)
+        ray = si.spawn_ray(wo)
+    dm = np.stack([np.array(wo.x), np.array(wo.y), np.array(wo.z)], axis=1)
+    tr = trace_rays(lens, o, dirs, 550.0)
+    ok = tr.alive & ~tr.stray
+    assert ok.mean() > 0.8
+    assert np.max(np.abs(dm[ok] - tr.directions[ok])) < max_err
