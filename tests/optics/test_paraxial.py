@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 
 from simcapture.optics import build_lens, get_lens, get_material
