@@ -18,7 +18,7 @@ import os
 from concurrent import futures
 from typing import Iterable, Iterator
 
-from .worker import FatalOutputError, SampleWorker, init_worker, run_sample
+from .worker import FatalOutputError, RendererSetupError, SampleWorker, init_worker, run_sample
 
 __all__ = ["EXECUTORS", "WorkerCrashed", "default_workers", "run_serial", "run_pool", "run_ray", "run_tasks"]
 
@@ -103,6 +103,8 @@ def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None) -> 
                 raise WorkerCrashed(f"a Ray worker died ({exc}); rerun the job to resume") from None
             if result.get("status") == "fatal":
                 raise FatalOutputError(result.get("errno"), result["error"])
+            if result.get("status") == "setup_error":
+                raise RendererSetupError(result["error"])
             task = next(it, None)
             if task is not None:
                 inflight[actor.run.remote(dict(task, ship=True))] = actor

@@ -38,7 +38,7 @@ from .executors import WorkerCrashed, run_tasks
 from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, latest_records, read_manifest
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
-from .worker import TMP_PREFIX, FatalOutputError, fatal_output_error, data_digest, is_fatal_output_error
+from .worker import TMP_PREFIX, FatalOutputError, RendererSetupError, fatal_output_error, data_digest, is_fatal_output_error
 
 __all__ = ["JobError", "JobSummary", "resolve_config", "prepare_output", "generate", "sample_finished",
            "disk_usage_bytes", "spec_task"]
@@ -377,7 +377,7 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
                     summary.failures.append((spec.sample_id, result.get("error")))
                 bar.set_postfix(done=summary.run_done, failed=summary.run_failed, refresh=False)
                 bar.update(1)
-    except (FatalOutputError, WorkerCrashed) as exc:
+    except (FatalOutputError, WorkerCrashed, RendererSetupError) as exc:
         summary.fatal = str(exc)
     finally:
         bar.close()

@@ -34,7 +34,7 @@ from simcapture import io
 from .renderers import make_renderer
 from .sources import SourceError, crop_box, load_source
 
-__all__ = ["FATAL_ERRNOS", "FatalOutputError", "is_fatal_output_error", "fatal_output_error", "init_worker", "get_renderer", "run_sample",
+__all__ = ["FATAL_ERRNOS", "FatalOutputError", "RendererSetupError", "is_fatal_output_error", "fatal_output_error", "init_worker", "get_renderer", "run_sample",
            "file_digests", "data_digest", "TMP_PREFIX", "SampleWorker"]
 
 TMP_PREFIX = ".tmp-"
@@ -47,6 +47,10 @@ _THREADS: int | None = None
 
 class FatalOutputError(io.OutputError):
     """Writing the dataset's output failed in a way that retrying other samples cannot fix."""
+
+
+class RendererSetupError(RuntimeError):
+    """The renderer (scene session) cannot be created from the config: the job stops."""
 
 
 def _output_errno(exc: BaseException) -> int | None:
@@ -82,9 +86,13 @@ def fatal_output_error(exc: BaseException, what: str) -> FatalOutputError:
 
 
 def init_worker(threads: int | None = None) -> None:
-    """Per-process set-up: the render thread count for this worker (``None``: the library default)."""
+    """Per-process set-up: the render thread count for this worker (``None``: the library default).
+
+    Drops renderers kept from an earlier job in this process, so that each job loads its sessions
+    itself (and its load times are its own)."""
     global _THREADS
     _THREADS = threads
+    _SESSIONS.clear()
 
 
 def get_renderer(method: str, scene: str, defines: dict) -> tuple[object, float]:
@@ -175,7 +183,9 @@ def run_sample(task: dict) -> dict:
     except Exception as exc:
         if is_fatal_output_error(exc):
             raise fatal_output_error(exc, "cannot create the renderer's output") from None
-        return finish(error=f"renderer could not be created: {type(exc).__name__}: {exc}")
+        # the session comes from the config (+ pose): a config problem, not this sample's
+        raise RendererSetupError(f"the {p['method']!r} renderer for {p['scene']} could not be created "
+                                 f"({type(exc).__name__}: {exc}); fix render.* in the config") from None
 
     # 3. render into a temporary sample folder
     staging = Path(tempfile.gettempdir()) if task.get("ship") else Path(task["staging"])
@@ -226,3 +236,5 @@ class SampleWorker:
         except FatalOutputError as exc:
             # Exceptions cross Ray as RayTaskError wrappers: return the fatal error as data.
             return {"sample_id": task["sample_id"], "status": "fatal", "error": str(exc), "errno": exc.errno}
+        except RendererSetupError as exc:
+            return {"sample_id": task["sample_id"], "status": "setup_error", "error": str(exc)}

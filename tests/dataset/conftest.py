@@ -15,7 +15,7 @@ def write_config(path: Path, *, sources, out, method="analytic", width=32, heigh
                  split=(0.5, 0.25, 0.25), split_seed=7, variations=True, extra_defines=None, scenes=None,
                  spp=1, lens="ideal") -> Path:
     """Write a dataset TOML config and return its path."""
-    defines = {"psf_sigma_px": "1.0", **(extra_defines or {})}
+    defines = {**({"psf_sigma_px": "1.0"} if method == "analytic" else {}), **(extra_defines or {})}
     src = ", ".join(f'"{s}"' for s in sources)
     scn = ", ".join(f'"{s}"' for s in (scenes or ["scenes/lcd.xml"]))
     var = ("shift_mm = 4.0\nrotation_deg = 1.0\ndistance_mm = 10.0\nexposure_stops = 0.5\n"
