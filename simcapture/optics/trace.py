@@ -347,6 +347,25 @@ def _folded_reinteractions(surface: Surface, n1, n2, p, d, weight, alive, clippe
             t_exit = np.where(dz > 1e-15, (zv + hi - ps[:, 2]) / dz,
                               np.where(dz < -1e-15, (zv + lo - ps[:, 2]) / dz, 1e3))
         inside = t_exit > 1e-9
+        # a second crossing needs a change of piece: keep only rays whose path to the slab exit
+        # crosses a piece-boundary radius (inside one smooth piece a ray crosses at most once)
+        a2 = ds[:, 0] ** 2 + ds[:, 1] ** 2
+        b2 = 2 * (ps[:, 0] * ds[:, 0] + ps[:, 1] * ds[:, 1])
+        c2 = ps[:, 0] ** 2 + ps[:, 1] ** 2
+        te = np.clip(t_exit, 0.0, None)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tc = np.clip(np.where(a2 > 0, -b2 / (2 * np.where(a2 > 0, a2, 1.0)), 0.0), 0.0, te)
+        r0 = np.sqrt(c2)
+        r1 = np.sqrt(np.maximum(a2 * te * te + b2 * te + c2, 0.0))
+        rc = np.sqrt(np.maximum(a2 * tc * tc + b2 * tc + c2, 0.0))
+        brk = geom.breakpoints_mm
+        crosses = np.searchsorted(brk, np.maximum(r0, r1)) > np.searchsorted(brk, np.minimum(np.minimum(r0, r1), rc))
+        cand = inside & (crosses | (side < 0))  # a ray in a groove (scene side) must cross back
+        if not cand.any():
+            break
+        idx, side = idx[cand], side[cand]
+        ps, ds, dz, t_exit = ps[cand], ds[cand], dz[cand], t_exit[cand]
+        inside = np.ones(len(idx), dtype=bool)
         t0 = np.full(len(idx), 1e-9)
         args = (ps[:, 0], ps[:, 1], ps[:, 2], ds[:, 0], ds[:, 1], dz)
 

@@ -140,3 +140,17 @@ def test_folded_presets_are_thin_plates():
             assert lens.stop.diameter_mm == 23.5
             folded = [s for s in lens.surfaces if s.is_folded]
             assert folded and all(s.geometry.report()["max_depth_mm"] <= 0.2 + 1e-12 for s in folded)
+
+
+def test_ray_near_a_crest_is_reflected_by_the_riser_inside_the_plate():
+    # asphere toward the scene: an axial ray refracted 5 um outside a crest runs inward inside the
+    # plate and meets the riser of that boundary from the glass side at grazing incidence: TIR sends
+    # it outward. 100 um further out the zone refracts it normally (inward, toward the focus).
+    lens = get_lens("peng2019_3mm_folded")
+    rk = lens.surfaces[0].geometry.boundaries_mm[8]
+    o = np.array([[0.0, rk + 0.005, -1.0], [0.0, rk + 0.1, -1.0]])
+    tr = trace_rays(lens, o, np.tile([0, 0, 1.0], (2, 1)), LAM)
+    assert tr.alive.all()
+    assert tr.stray[0] and not tr.stray[1]
+    assert tr.directions[0, 1] > 0 > tr.directions[1, 1]
+    assert 0 < tr.weight[0] <= 1 and np.all(np.isfinite(tr.positions))
