@@ -246,3 +246,21 @@ def test_cli_renders_and_says_where(capsys, mono_variant, tmp_path):
     assert len([k for k in bands if k.startswith("E_")]) == 10 and all(v.shape == (26, 40) for k, v in bands.items()
                                                                          if k.startswith("E_"))
     assert math.isfinite(io.read_json(tmp_path / "capture.json")["mc_rel_error"])
+
+
+def test_lensfollow_agrees_with_mitsuba_path_integrator(mono_variant):
+    """The fast integrator (refracted ray + Fresnel weight) vs Mitsuba's path (max_depth 8, ghosts)."""
+    from simcapture.render.scene import RenderScene, plan_scene
+
+    out = {}
+    for integ in ("lensfollow", "path"):
+        plan = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": "40x28", "integrator": integ,
+                                                            "max_depth": "8", "texture": "64x43"}))
+        rs = RenderScene(plan)
+        rs.set_eta(1.4936)  # PMMA at 535 nm
+        rs.set_display(np.full((43, 64), 1e-3, np.float32))
+        out[integ] = rs.render_pixels("camera", None, 64, seed=5)
+    lit = out["path"] > 0.5 * out["path"].max()
+    ratio = out["lensfollow"][lit].mean() / out["path"][lit].mean()
+    # ghosts (internal reflections, ~0.4 % per surface pair) only add light in path: ratio slightly < 1
+    assert 0.95 < ratio < 1.005, ratio

@@ -1,0 +1,159 @@
+"""Render benchmark: film-plane sensor vs perspective, time per band, time/error vs spp, memory.
+
+Run: ``python benchmarks/render.py [--quick]`` (writes ``benchmarks/results/render.json``).
+
+1. **Sensor cost.** The same scene (scenes/lcd.xml: folded 3 mm lens mesh, display texture) rendered
+   by Mitsuba's C++ ``path`` integrator (max_depth 5) through (a) the Python ``filmplane`` sensor and
+   (b) Mitsuba's built-in ``perspective`` sensor at the film position with the film's field of
+   view, same film and spp; rays/s of each (second run, compile excluded) and their ratio. Also the
+   ``lensfollow`` integrator through :meth:`RenderScene.render_pixels` (what the capture uses).
+2. **Time per band** of a capture (band 1 includes the kernel compile, later bands reuse it).
+3. **Time and MC error vs spp** (4 independent batches), with log-log slopes (expected ~1 and -0.5).
+4. **Peak memory** (max RSS of a fresh process) of a one-band render at 1024x683 and 6000x4000
+   (samples in chunks of 2^22 lanes: memory is bounded by the chunk, not the film).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+_MEM_CHILD = r"""
+import json, resource, sys, time
+import numpy as np
+from simcapture.render.params import resolve_params
+from simcapture.render.scene import plan_scene, RenderScene
+res, spp = sys.argv[1], int(sys.argv[2])
+plan = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res}))
+rs = RenderScene(plan)
+tex_w, tex_h = plan.display["texture_px"]
+rs.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
+rs.set_eta(1.49)
+t = time.perf_counter()
+img = rs.render_pixels("camera", None, spp, 1)
+dt = time.perf_counter() - t
+print(json.dumps({"resolution": res, "spp": spp, "time_s": dt, "samples": int(img.size * spp),
+                  "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+"""
+
+
+def sensor_ratio(res="256x171", spp=16):
+    import mitsuba as mi
+
+    from simcapture.render.params import resolve_params
+    from simcapture.render.scene import RenderScene, plan_scene
+
+    plan = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res, "integrator": "path", "max_depth": "5"}))
+    rs = RenderScene(plan)
+    tex_w, tex_h = plan.display["texture_px"]
+    rs.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
+    cam = rs.sensors["camera"]
+    W, H = (int(v) for v in cam.film().size())
+    fw, fh = plan.params.film_size_mm
+    fov = float(np.degrees(2 * np.arctan(0.5 * fw / (plan.sensor_z_mm - plan.aperture_z_mm))))
+    persp = mi.load_dict({"type": "perspective", "fov": fov, "fov_axis": "x",
+                          "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, plan.sensor_z_mm], target=[0, 0, 0],
+                                                                     up=[0, 1, 0]),
+                          "film": {"type": "hdrfilm", "width": W, "height": H, "pixel_format": "luminance",
+                                   "rfilter": {"type": "box"}},
+                          "sampler": {"type": "independent", "sample_count": spp}})
+    out = {}
+    for name, sensor in (("filmplane", cam), ("perspective", persp)):
+        mi.render(rs.scene, sensor=sensor, spp=spp, seed=0)  # compile
+        t = time.perf_counter()
+        img = mi.render(rs.scene, sensor=sensor, spp=spp, seed=1)
+        np.array(img)
+        dt = time.perf_counter() - t
+        out[name] = {"time_s": dt, "rays_per_s": W * H * spp / dt}
+    rs.integrator  # path
+    # the capture's own path: lensfollow through render_pixels
+    plan2 = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res}))
+    rs2 = RenderScene(plan2)
+    rs2.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
+    rs2.render_pixels("camera", None, spp, 0)
+    t = time.perf_counter()
+    rs2.render_pixels("camera", None, spp, 1)
+    dt = time.perf_counter() - t
+    out["filmplane_lensfollow"] = {"time_s": dt, "rays_per_s": W * H * spp / dt}
+    out["ratio_filmplane_over_perspective"] = out["filmplane"]["rays_per_s"] / out["perspective"]["rays_per_s"]
+    out["ratio_lensfollow_over_path"] = out["filmplane_lensfollow"]["rays_per_s"] / out["filmplane"]["rays_per_s"]
+    out.update(resolution=res, spp=spp, integrator="path max_depth=5 (C++ render loop)")
+    return out
+
+
+def spp_sweep(res="256x171", spps=(4, 16, 64, 256)):
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd.xml", {"resolution": res, "bands": "rgb_3", "gt_spp": "4"})
+    rows = []
+    for spp in spps:
+        t = time.perf_counter()
+        rec = sess.capture(None, Path("/tmp/simcapture-bench") / f"spp{spp}", seed=1,
+                           overrides={"spp": spp, "batches": 4, "gt_spp": 4})
+        render_t = sum(b["time_s"] for b in rec["bands"]["per_band"])
+        rows.append({"spp": spp, "render_time_s": render_t, "capture_time_s": time.perf_counter() - t,
+                     "mc_rel_error": rec["mc_rel_error"]})
+    s = np.log([r["spp"] for r in rows])
+    err_slope = float(np.polyfit(s, np.log([r["mc_rel_error"] for r in rows]), 1)[0])
+    time_slope = float(np.polyfit(s, np.log([r["render_time_s"] for r in rows]), 1)[0])
+    return {"resolution": res, "bands": "rgb_3", "rows": rows, "error_vs_spp_loglog_slope": err_slope,
+            "time_vs_spp_loglog_slope": time_slope}
+
+
+def band_times(res="600x400", spp=16):
+    from simcapture.render.session import CaptureSession
+
+    t0 = time.perf_counter()
+    sess = CaptureSession("scenes/lcd.xml", {"resolution": res, "spp": str(spp), "gt_spp": "16"})
+    load = time.perf_counter() - t0
+    rec = sess.capture(None, Path("/tmp/simcapture-bench") / "bands", seed=0)
+    return {"resolution": res, "spp": spp, "session_load_s": load, "lit_fraction": rec["lit_fraction"],
+            "per_band": [{k: b[k] for k in ("center_nm", "eta", "time_s", "mc_rel_error", "jit")}
+                         for b in rec["bands"]["per_band"]], "times_s": rec["times_s"],
+            "mc_rel_error": rec["mc_rel_error"]}
+
+
+def memory(res, spp):
+    proc = subprocess.run([sys.executable, "-c", _MEM_CHILD, res, str(spp)], cwd=ROOT, capture_output=True, text=True)
+    lines = [l for l in proc.stdout.splitlines() if l.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        return {"resolution": res, "spp": spp, "error": proc.stderr.strip().splitlines()[-1:]}
+    return json.loads(lines[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    args = ap.parse_args(argv)
+    from simcapture import io
+    from simcapture.render import register_plugins
+    from simcapture.render.session import _versions
+
+    variant = register_plugins()
+    t0 = time.perf_counter()
+    res = {"variant": variant, "versions": _versions(), "machine": {"cpus": __import__("os").cpu_count()}}
+    res["sensor"] = sensor_ratio("128x86" if args.quick else "256x171", 8 if args.quick else 16)
+    print("sensor", json.dumps(res["sensor"], indent=1), flush=True)
+    res["bands"] = band_times("150x100" if args.quick else "600x400", 8 if args.quick else 16)
+    print("bands", [round(b["time_s"], 2) for b in res["bands"]["per_band"]], flush=True)
+    res["spp"] = spp_sweep("96x64" if args.quick else "256x171", (4, 16, 64) if args.quick else (4, 16, 64, 256))
+    print("spp", json.dumps(res["spp"], indent=1), flush=True)
+    res["memory"] = [memory("1024x683", 4), memory("600x400" if args.quick else "6000x4000", 1)]
+    print("memory", res["memory"], flush=True)
+    res["total_time_s"] = time.perf_counter() - t0
+    out = ROOT / "benchmarks" / "results" / "render.json"
+    io.write_json(out, res)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
