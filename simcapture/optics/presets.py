@@ -22,7 +22,8 @@ sensor; ``"literal"`` reads Table 1 in the optical-design convention (its "front
 light first: the flat side of the 3 mm design faces the scene). Traced exactly, the literal order
 has large spherical aberration even in the central f/5.4 zone; turned around the lenses are sharp on
 axis in the central zone with a back focus near the ~44 mm the paper's calibration implies
-(``docs``: ../shared/DESIGN.md). So the table most likely lists the surfaces from the sensor side.
+(``docs``: ../shared/DESIGN.md). So the table most likely lists the surfaces from the sensor side. Surfaces keep their Table-1 names
+("front", "back") in both orientations: with ``scene_asphere`` the table's "back" surface comes first.
 
 Aperture stop (not published): a plane at ``stop_z_mm`` (default 0, at the lens' first vertex) of
 ``stop_diameter_mm`` (default 23.5 mm, the clear aperture).
