@@ -1,0 +1,136 @@
+"""Dataset job benchmark: samples per hour, 1 -> 2 worker scaling, and the job's overhead per sample.
+
+    python benchmarks/dataset.py                       # trace, 96x64, 16 spp, 12 samples per run
+    python benchmarks/dataset.py --method fast --resolution 192x128 --samples 12
+
+Three runs of the same config into fresh folders, side by side in one process:
+
+1. ``workers=1`` (serial, in this process) and 2. ``workers=2`` (process pool) with the chosen
+   method (default: the real simulator, ``trace``): samples/hour from the wall time (including
+   planning, pool start-up and scene loads) and in steady state (from the per-sample times), and the
+   2/1 ratio. The two manifests are also compared (they must be identical minus timings).
+3. ``workers=1`` with the closed-form ``analytic`` renderer: its render is milliseconds, so the
+   job's own per-sample cost (source decode and crop, checksums, fsync, rename, manifest append)
+   shows in absolute milliseconds.
+
+Overhead fraction (aim < 5 %): everything the job spends per sample outside ``renderer.capture``,
+over the total sample time, with the scene load (once per worker) counted in, at the measured run
+length, and also per sample without the load (the limit for long runs, where one load is shared by
+thousands of samples). Results: ``benchmarks/results/dataset.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from simcapture import io  # noqa: E402
+from simcapture.dataset import comparable_record, generate, latest_records, read_manifest  # noqa: E402
+from simcapture.dataset.config import config_from_dict  # noqa: E402
+
+
+def _config(method: str, resolution: str, spp: int) -> dict:
+    w, h = (int(x) for x in resolution.lower().split("x"))
+    render = {"method": method, "scenes": [str(REPO / "scenes" / "lcd.xml")], "lenses": ["peng2019_3mm_folded"],
+              "spp": spp, "film_width_px": w, "film_height_px": h, "defines": {}}
+    if method in ("trace", "fast"):
+        render["defines"] = {"gt_spp": str(spp), "batches": "4"}
+    variations = {"exposure_stops": 0.5, "iso_choices": [50.0, 100.0], "crop_scale": [0.7, 1.0]}
+    if method == "analytic":
+        variations.update(shift_mm=5.0, yaw_deg=2.0, rotation_deg=1.0)
+    return {"job": {"output": "unused", "seed": 2019, "repeats": 1}, "sources": {"images": ["skimage"]},
+            "render": render, "variations": variations}
+
+
+def _run(cfg: dict, out: Path, workers: int, samples: int) -> dict:
+    t0 = time.perf_counter()
+    s = generate(config_from_dict(cfg), out=out, workers=workers, limit=samples, progress=False, base=REPO)
+    wall = time.perf_counter() - t0
+    if s.fatal or s.run_failed:
+        raise SystemExit(f"benchmark run failed: {s.fatal or s.failures}")
+    n = s.run_done
+    recs = list(latest_records(read_manifest(out / "manifest.jsonl")[0]).values())
+    outside = s.sample_s - s.render_s + s.commit_s           # job time outside renderer.capture (incl. loads)
+    total = s.sample_s + s.commit_s
+    per_sample_s = total / n
+    return {
+        "workers": workers, "samples": n, "wall_s": wall,
+        "samples_per_hour_wall": 3600.0 * n / wall,
+        "samples_per_hour_steady": 3600.0 * workers / ((total - s.load_s) / n),
+        "mean_sample_s": per_sample_s, "mean_render_s": s.render_s / n,
+        "scene_loads": sum((r.get("load_time_s") or 0) > 0 for r in recs), "scene_load_s_total": s.load_s,
+        "overhead_fraction_incl_load": outside / total,
+        "overhead_fraction_excl_load": (outside - s.load_s) / (total - s.load_s),
+        "overhead_ms_per_sample_excl_load": 1000.0 * (outside - s.load_s) / n,
+        "commit_ms_per_sample": 1000.0 * s.commit_s / n,
+        # one scene load per worker shared by N samples per worker (the per-sample figures measured here)
+        "overhead_fraction_projected": {
+            str(N): ((outside - s.load_s) / n + s.load_s / workers / N) / ((total - s.load_s) / n + s.load_s / workers / N)
+            for N in (10, 100, 1000)},
+        "mean_mc_rel_error": s.mean_mc_rel_error,
+        "disk_bytes": s.disk_bytes,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--method", default="trace", choices=("trace", "fast", "analytic"))
+    ap.add_argument("--resolution", default="96x64")
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--samples", type=int, default=12, help="samples per run (skimage has 13 colour images)")
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "dataset.json"))
+    args = ap.parse_args(argv)
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-dataset-"))
+    try:
+        cfg = _config(args.method, args.resolution, args.spp)
+        load_before = os.getloadavg()
+        one = _run(cfg, tmp / "w1", 1, args.samples)
+        two = _run(cfg, tmp / "w2", 2, args.samples)
+        same = ({k: comparable_record(v) for k, v in latest_records(read_manifest(tmp / "w1" / "manifest.jsonl")[0]).items()}
+                == {k: comparable_record(v) for k, v in latest_records(read_manifest(tmp / "w2" / "manifest.jsonl")[0]).items()})
+        job_only = _run(_config("analytic", args.resolution, 1), tmp / "analytic", 1, args.samples)
+        load_after = os.getloadavg()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    result = {
+        "method": args.method, "resolution": args.resolution, "spp": args.spp, "samples_per_run": args.samples,
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+                    "loadavg_1min_before_after": [load_before[0], load_after[0]],
+                    "note": "shared machine: other processes' load is in these numbers"},
+        "workers_1": one, "workers_2": two,
+        "scaling_2_over_1_wall": two["samples_per_hour_wall"] / one["samples_per_hour_wall"],
+        "scaling_2_over_1_steady": two["samples_per_hour_steady"] / one["samples_per_hour_steady"],
+        "manifests_identical_1_vs_2_workers": same,
+        "analytic_job_overhead": job_only,
+    }
+    io.write_json(args.out, result)
+    print(f"{args.method} {args.resolution} {args.spp} spp, {args.samples} samples per run, {os.cpu_count()} cores "
+          f"(load avg {load_before[0]:.1f} -> {load_after[0]:.1f})")
+    for r in (one, two):
+        print(f"  {r['workers']} worker(s): {r['samples_per_hour_wall']:.0f} samples/h wall, "
+              f"{r['samples_per_hour_steady']:.0f} steady; sample {r['mean_sample_s']:.2f} s (render {r['mean_render_s']:.2f} s); "
+              f"overhead {100 * r['overhead_fraction_incl_load']:.1f} % incl. {r['scene_loads']} scene load(s) "
+              f"({r['scene_load_s_total']:.1f} s), {100 * r['overhead_fraction_excl_load']:.2f} % without; "
+              f"projected at 100 / 1000 samples per worker: {100 * r['overhead_fraction_projected']['100']:.1f} % / "
+              f"{100 * r['overhead_fraction_projected']['1000']:.2f} %")
+    print(f"  scaling 1 -> 2 workers: x{result['scaling_2_over_1_wall']:.2f} (wall), x{result['scaling_2_over_1_steady']:.2f} (steady)")
+    print(f"  manifests identical 1 vs 2 workers: {same}")
+    print(f"  job overhead per sample (analytic renderer): {job_only['overhead_ms_per_sample_excl_load']:.1f} ms "
+          f"(commit + manifest {job_only['commit_ms_per_sample']:.1f} ms)")
+    print(f"  -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
