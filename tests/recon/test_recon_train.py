@@ -15,7 +15,8 @@ def _cfg(root, out, method="unet", steps=4, **extra):
          "data": {"root": str(root), "crop_px": 32, "batch_size": 2, "val_split": "test"},
          "generator": {"base_channels": 4, "depth": 3, "dropout": 0.5, "n_dropout": 1},
          "critic": {"base_channels": 4, "n_layers": 2},
-         "loss": {"l1": 1.0} if method == "unet" else {"l1": 1.0, "perceptual": 1.0, "n_critic": 2},
+         "loss": {"unet": {"l1": 1.0}, "pix2pix": {"l1": 100.0},
+                  "gan": {"l1": 1.0, "perceptual": 1.0, "n_critic": 2}}[method],
          "optim": {"lr": 1e-3, "decay_start": 2}}
     for k, v in extra.items():
         d[k] = {**d.get(k, {}), **v}

@@ -80,7 +80,7 @@ def test_learned_gamma_moves_toward_the_best_fixed_gamma():
         opt.step()
     learned = float(model.gamma.detach())
     assert abs(np.log10(learned) - np.log10(best)) < 0.35, (learned, best)
-    assert float(loss) <= min(mse) * 1.01
+    assert float(loss.detach()) <= min(mse) * 1.01
 
 
 def test_bad_inputs():
