@@ -4,7 +4,8 @@ Writing: only the job's driver process appends, one whole line per record, then 
 ``fsync``. If a write fails part-way (disk full), the file is truncated back to its previous length,
 so the manifest never holds a half record written by a live job. A ``kill -9`` during the append
 can still leave a torn last line: :func:`read_manifest` ignores an unparsable *last* line (and
-reports it); an unparsable line elsewhere is corruption and is reported by ``verify``.
+reports it), and the next job cuts it off when it opens the manifest. An unparsable line elsewhere
+is corruption and is reported by ``verify``.
 
 Reading: the **last record of a sample_id wins** (a redone sample simply appends a new record).
 
@@ -38,12 +39,19 @@ class Manifest:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self._fh = open(self.path, "ab")
-        # A torn last line from a killed run would glue onto the next record: end it first.
-        if self._fh.tell() > 0:
+        # A torn last line (a kill during an append) is an incomplete record of a sample that has
+        # no complete one yet (it is rendered again): cut it off, so every line stays a whole record.
+        size = self._fh.tell()
+        if size > 0:
             with open(self.path, "rb") as rf:
-                rf.seek(-1, os.SEEK_END)
-                if rf.read(1) != b"\n":
-                    self._append_bytes(b"\n")
+                rf.seek(max(0, size - (1 << 20)))
+                tail = rf.read()
+            if not tail.endswith(b"\n"):
+                cut = tail.rfind(b"\n")
+                keep = size - len(tail) + cut + 1 if cut >= 0 else (0 if size <= len(tail) else size)
+                self._fh.truncate(keep)
+                self._fh.seek(keep)
+                os.fsync(self._fh.fileno())
 
     def _append_bytes(self, data: bytes) -> None:
         start = self._fh.tell()

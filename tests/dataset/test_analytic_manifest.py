@@ -109,11 +109,11 @@ class TestManifest:
         recs, problems = read_manifest(p)
         assert {k: v["status"] for k, v in latest_records(recs).items()} == {"a": "done", "b": "done"}
         assert len(problems) == 1 and problems[0].startswith("torn last line")
-        with Manifest(p) as m:                          # reopening ends the torn line first
+        with Manifest(p) as m:                          # reopening cuts the torn line off
             m.append({"sample_id": "c", "status": "done"})
         recs, problems = read_manifest(p)
-        assert latest_records(recs)["c"]["status"] == "done"
-        assert len(problems) == 1 and problems[0].startswith("corrupt line 4")
+        assert [r["sample_id"] for r in recs] == ["a", "b", "a", "c"] and problems == []
+        assert all(json.loads(line) for line in p.read_text().splitlines())
 
     def test_failed_append_leaves_no_partial_record(self, tmp_path, monkeypatch):
         p = tmp_path / "manifest.jsonl"

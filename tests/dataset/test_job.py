@@ -191,6 +191,6 @@ def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir):
     summary = generate(cfg, workers=1, progress=False)
     assert (summary.done, summary.failed, summary.skipped) == (12, 0, len(before))
     assert not list((out / "samples").glob(".tmp-*"))
-    assert verify(out).ok
+    assert verify(out).ok and read_manifest(out / "manifest.jsonl")[1] == []     # every line a whole record
     generate(ref_cfg, workers=2, progress=False)
     assert _comparable(out) == _comparable(tmp_path / "ref")
