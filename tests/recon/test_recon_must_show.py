@@ -2,7 +2,8 @@
 of a small U-Net, Wiener and cross-channel TV each improve the mean linear PSNR over the raw
 capture on the test frames by at least ``MARGIN_DB`` (fixed seeds: deterministic, not flaky).
 
-Measured on this set (seed 0): capture ≈ 29.0 dB; see the assertion messages for the run's numbers.
+Measured on this set (seed 0, 1 thread): capture 28.55 dB mean; Wiener +1.62 dB, TV +3.10 dB, the
+60-step 16-channel depth-3 U-Net +0.92 dB (printed by the test with -s).
 """
 
 import json

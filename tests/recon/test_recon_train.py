@@ -11,7 +11,7 @@ from recon.train import train
 def _cfg(root, out, method="unet", steps=4, **extra):
     d = {"method": method,
          "run": {"name": f"t_{method}", "out_dir": str(out), "steps": steps, "log_every": 1, "val_every": 2,
-                 "ckpt_every": 2, "progress": False, "seed": 3, "val_max_samples": 1},
+                 "ckpt_every": 2, "progress": False, "seed": 3, "val_max_samples": 1, "num_threads": 1},
          "data": {"root": str(root), "crop_px": 32, "batch_size": 2, "val_split": "test"},
          "generator": {"base_channels": 4, "depth": 3, "dropout": 0.5, "n_dropout": 1},
          "critic": {"base_channels": 4, "n_layers": 2},
