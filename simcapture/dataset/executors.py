@@ -46,7 +46,8 @@ def run_serial(tasks: Iterable[dict]) -> Iterator[dict]:
 def run_pool(tasks: Iterable[dict], workers: int) -> Iterator[dict]:
     threads = max(1, default_workers() // workers)
     ctx = multiprocessing.get_context("spawn")
-    pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker, initargs=(threads,))
+    pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker,
+                                       initargs=(threads, os.getpid()))
     it = iter(tasks)
     pending: set[futures.Future] = set()
     try:

@@ -85,14 +85,31 @@ def fatal_output_error(exc: BaseException, what: str) -> FatalOutputError:
     return FatalOutputError(code, f"{what}: {reason}{where}{detail}")
 
 
-def init_worker(threads: int | None = None) -> None:
-    """Per-process set-up: the render thread count for this worker (``None``: the library default).
+def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """A pool worker whose driver died (``kill -9``) would otherwise sleep forever, or finish its
+    sample into a temporary folder nobody commits: it exits as soon as it is re-parented."""
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def init_worker(threads: int | None = None, parent_pid: int | None = None) -> None:
+    """Per-process set-up: the render thread count for this worker (``None``: the library default),
+    and, for a pool worker, exit when the driver process ``parent_pid`` dies.
 
     Drops renderers kept from an earlier job in this process, so that each job loads its sessions
     itself (and its load times are its own)."""
     global _THREADS
     _THREADS = threads
     _SESSIONS.clear()
+    if parent_pid is not None:
+        _exit_with_parent(parent_pid)
 
 
 def get_renderer(method: str, scene: str, defines: dict) -> tuple[object, float]:

@@ -160,15 +160,24 @@ def test_output_that_cannot_be_created(tmp_path, image_dir):
     assert cli(["generate", str(cfg), "--no-progress"]) == 3
 
 
-def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir):
-    """kill -9 the job while a sample folder is being written; the rerun finishes with the reference's files."""
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir, workers):
+    """kill -9 the job (serial, or the pool's driver) while a sample folder is being written; the rerun
+    finishes with the reference's files, and orphaned pool workers exit by themselves."""
     big = dict(width=320, height=240, repeats=3)
     ref_cfg = write_config(tmp_path / "ref.toml", sources=[str(image_dir)], out=str(tmp_path / "ref"), **big)
     cfg = write_config(tmp_path / "c.toml", sources=[str(image_dir)], out=str(tmp_path / "out"), **big)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "simcapture.dataset", "generate", str(cfg), "--workers", "1",
+    proc = subprocess.Popen([sys.executable, "-m", "simcapture.dataset", "generate", str(cfg), "--workers", str(workers),
                              "--no-progress"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    killed_in_sample = None
+    killed_in_sample, orphans = None, []
     deadline = time.monotonic() + 60
     try:
         while time.monotonic() < deadline and proc.poll() is None:
@@ -176,6 +185,7 @@ def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir):
             n_done = manifest.read_text().count("\n") if manifest.exists() else 0
             tmps = list((out / "samples").glob(".tmp-*")) if (out / "samples").exists() else []
             if n_done >= 3 and tmps and any(tmps[0].iterdir()):
+                orphans = _children(proc.pid)
                 os.kill(proc.pid, signal.SIGKILL)
                 killed_in_sample = tmps[0].name
                 break
@@ -184,11 +194,18 @@ def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir):
         proc.wait(timeout=30)
     assert killed_in_sample, f"never caught the job inside a sample: {proc.stderr.read().decode()[-2000:]}"
     assert proc.returncode == -signal.SIGKILL
+    for pid in orphans:                            # pool workers notice the dead driver and exit
+        t_end = time.monotonic() + 60
+        while Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text().lower() \
+                and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower(), \
+            f"pool worker {pid} outlived its killed driver"
     left = list((out / "samples").glob(".tmp-*"))
     assert left, "the killed sample's temporary folder should still be there"
     before = _latest(out)
     assert 3 <= len(before) < 12 and all(r["status"] == "done" for r in before.values())
-    summary = generate(cfg, workers=1, progress=False)
+    summary = generate(cfg, workers=workers, progress=False)
     assert (summary.done, summary.failed, summary.skipped) == (12, 0, len(before))
     assert not list((out / "samples").glob(".tmp-*"))
     assert verify(out).ok and read_manifest(out / "manifest.jsonl")[1] == []     # every line a whole record
