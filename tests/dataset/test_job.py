@@ -86,6 +86,26 @@ def test_one_vs_two_workers_identical_and_reproducible(tmp_path, image_dir):
     assert res["identical"] and res["crop_px_matches"], res
 
 
+def test_cli_status_and_reproduce(tmp_path, bad_image_dir, capsys):
+    import json
+
+    out = tmp_path / "out"
+    cfg = write_config(tmp_path / "c.toml", sources=[str(bad_image_dir)], out=str(out))
+    assert cli(["generate", str(cfg), "--workers", "1", "--no-progress", "--limit", "5"]) == 0
+    text = capsys.readouterr().out
+    assert "of 6 planned" in text and "failed" in text
+    assert cli(["status", str(out), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert (st["planned"], st["pending"], st["failed"]) == (6, 1, 1)
+    assert sum(sum(v.values()) for v in st["by_split"].values()) == 5
+    sid = next(k for k, r in _latest(out).items() if r["status"] == "done")
+    assert cli(["reproduce", str(out), sid, "--dest", str(tmp_path / "rep")]) == 0
+    assert json.loads(capsys.readouterr().out)["identical"] is True
+    failed = next(k for k, r in _latest(out).items() if r["status"] == "failed")
+    assert cli(["reproduce", str(out), failed]) == 2
+    assert cli(["status", str(tmp_path)]) == 2                      # not a dataset folder
+
+
 def test_rerun_with_other_config_is_refused(tmp_path, image_dir):
     out = tmp_path / "out"
     generate(write_config(tmp_path / "a.toml", sources=[str(image_dir)], out=str(out)), workers=1, progress=False)
