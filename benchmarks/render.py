@@ -46,13 +46,15 @@ print(json.dumps({"resolution": res, "spp": spp, "time_s": dt, "samples": int(im
 """
 
 
-def sensor_ratio(res="256x171", spp=16):
+def sensor_ratio(res="256x171", spp=16, scene="scenes/lcd.xml", lensfollow=True):
+    """Rays/s of filmplane vs perspective in ``scene`` (lcd.xml: through the lens mesh; lcd_pinhole.xml: no
+    mesh, every ray of both sensors hits the display directly, so only the sensors' own cost differs)."""
     import mitsuba as mi
 
     from simcapture.render.params import resolve_params
     from simcapture.render.scene import RenderScene, plan_scene
 
-    plan = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res, "integrator": "path", "max_depth": "5"}))
+    plan = plan_scene(resolve_params(scene, {"resolution": res, "integrator": "path", "max_depth": "5"}))
     rs = RenderScene(plan)
     tex_w, tex_h = plan.display["texture_px"]
     rs.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
@@ -74,9 +76,12 @@ def sensor_ratio(res="256x171", spp=16):
         np.array(img)
         dt = time.perf_counter() - t
         out[name] = {"time_s": dt, "rays_per_s": W * H * spp / dt}
-    rs.integrator  # path
+    out["ratio_filmplane_over_perspective"] = out["filmplane"]["rays_per_s"] / out["perspective"]["rays_per_s"]
+    out.update(scene=scene, resolution=res, spp=spp, integrator="path max_depth=5 (C++ render loop)")
+    if not lensfollow:
+        return out
     # the capture's own path: lensfollow through render_pixels
-    plan2 = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res}))
+    plan2 = plan_scene(resolve_params(scene, {"resolution": res}))
     rs2 = RenderScene(plan2)
     rs2.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
     rs2.render_pixels("camera", None, spp, 0)
@@ -84,9 +89,7 @@ def sensor_ratio(res="256x171", spp=16):
     rs2.render_pixels("camera", None, spp, 1)
     dt = time.perf_counter() - t
     out["filmplane_lensfollow"] = {"time_s": dt, "rays_per_s": W * H * spp / dt}
-    out["ratio_filmplane_over_perspective"] = out["filmplane"]["rays_per_s"] / out["perspective"]["rays_per_s"]
     out["ratio_lensfollow_over_path"] = out["filmplane_lensfollow"]["rays_per_s"] / out["filmplane"]["rays_per_s"]
-    out.update(resolution=res, spp=spp, integrator="path max_depth=5 (C++ render loop)")
     return out
 
 
@@ -133,24 +136,35 @@ def memory(res, spp):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    ap.add_argument("--parts", default="sensor,bands,spp,memory",
+                    help="comma-separated parts to run; results merge into an existing render.json")
     args = ap.parse_args(argv)
+    parts = set(args.parts.split(","))
     from simcapture import io
     from simcapture.render import register_plugins
     from simcapture.render.session import _versions
 
     variant = register_plugins()
     t0 = time.perf_counter()
-    res = {"variant": variant, "versions": _versions(), "machine": {"cpus": __import__("os").cpu_count()}}
-    res["sensor"] = sensor_ratio("128x86" if args.quick else "256x171", 8 if args.quick else 16)
-    print("sensor", json.dumps(res["sensor"], indent=1), flush=True)
-    res["bands"] = band_times("150x100" if args.quick else "600x400", 8 if args.quick else 16)
-    print("bands", [round(b["time_s"], 2) for b in res["bands"]["per_band"]], flush=True)
-    res["spp"] = spp_sweep("96x64" if args.quick else "256x171", (4, 16, 64) if args.quick else (4, 16, 64, 256))
-    print("spp", json.dumps(res["spp"], indent=1), flush=True)
-    res["memory"] = [memory("1024x683", 4), memory("600x400" if args.quick else "6000x4000", 1)]
-    print("memory", res["memory"], flush=True)
-    res["total_time_s"] = time.perf_counter() - t0
     out = ROOT / "benchmarks" / "results" / "render.json"
+    res = io.read_json(out) if out.is_file() and parts != {"sensor", "bands", "spp", "memory"} else {}
+    res.update({"variant": variant, "versions": _versions(), "machine": {"cpus": __import__("os").cpu_count(),
+                                                                          "load_avg_at_start": __import__("os").getloadavg()}})
+    if "sensor" in parts:
+        res["sensor"] = sensor_ratio("128x86" if args.quick else "256x171", 8 if args.quick else 16)
+        res["sensor_no_lens"] = sensor_ratio("128x86" if args.quick else "256x171", 8 if args.quick else 16,
+                                             scene="scenes/lcd_pinhole.xml", lensfollow=False)
+        print("sensor", json.dumps([res["sensor"], res["sensor_no_lens"]], indent=1), flush=True)
+    if "bands" in parts:
+        res["bands"] = band_times("150x100" if args.quick else "600x400", 8 if args.quick else 16)
+        print("bands", [round(b["time_s"], 2) for b in res["bands"]["per_band"]], flush=True)
+    if "spp" in parts:
+        res["spp"] = spp_sweep("96x64" if args.quick else "256x171", (4, 16, 64) if args.quick else (4, 16, 64, 256))
+        print("spp", json.dumps(res["spp"], indent=1), flush=True)
+    if "memory" in parts:
+        res["memory"] = [memory("1024x683", 4), memory("600x400" if args.quick else "6000x4000", 1)]
+        print("memory", res["memory"], flush=True)
+    res["last_run_time_s"] = time.perf_counter() - t0
     io.write_json(out, res)
     print(f"wrote {out}")
 

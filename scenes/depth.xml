@@ -36,6 +36,7 @@
     <default name="out" value="out/depth"/>
     <default name="integrator" value="lensfollow"/>         <!-- lensfollow | path -->
     <default name="max_depth" value="5"/>
+    <default name="noise" value="all"/>                     <!-- all | none | shot,read,... (sources on) -->
 
     <!-- ================= derived (recomputed by simcapture.render) ================= -->
     <default name="lens_mode" value="mesh"/>

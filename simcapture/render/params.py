@@ -31,6 +31,8 @@ exposure           s         exposure time (> 0)
 iso                          ISO speed (> 0)
 seed                         seed of the sampler and of the sensor noise
 out                          output folder
+noise                        sensor noise sources: ``all``, ``none`` or a comma list of the ones on
+                             (``shot,read,dark,prnu,dsnu,quantisation``); disabled stages are skipped
 integrator                   ``lensfollow`` (fast, no ghosts) or ``path`` (Mitsuba's, ghosts)
 max_depth                    path length limit (``path`` needs >= 3 for two refractions, 5 for ghosts)
 ================== ========= ====================================================================
@@ -135,6 +137,7 @@ class CaptureParams:
     out: str = "out/lcd"
     integrator: str = "lensfollow"
     max_depth: int = 5
+    noise: str = "all"
     raw: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
 
     @property
@@ -158,6 +161,21 @@ class CaptureParams:
             d["texture"] = f"{self.texture[0]}x{self.texture[1]}"
         d["pixel_pitch_um"] = self.pixel_pitch_um
         return d
+
+
+_NOISE_SOURCES = ("shot", "dark", "read", "prnu", "dsnu", "quantisation")
+
+
+def _noise(name, v):
+    v = str(v).strip()
+    if v in ("all", "none"):
+        return v
+    parts = [x.strip() for x in v.split(",") if x.strip()]
+    bad = sorted(set(parts) - set(_NOISE_SOURCES))
+    if bad or not parts:
+        raise ParameterError(f"parameter {name!r} = {v!r}: expected all, none or a comma list of "
+                             f"{', '.join(_NOISE_SOURCES)}")
+    return ",".join(parts)
 
 
 # name in the scene file -> (field, converter)
@@ -191,6 +209,7 @@ PARAMETERS = {
     "out": ("out", lambda n, v: str(v)),
     "integrator": ("integrator", lambda n, v: _choice(n, v, ("lensfollow", "path"))),
     "max_depth": ("max_depth", lambda n, v: _int(n, v, minimum=1)),
+    "noise": ("noise", lambda n, v: _noise(n, v)),
 }
 
 

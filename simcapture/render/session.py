@@ -260,8 +260,9 @@ class CaptureSession:
         if jit:
             dr.set_flag(dr.JitFlag.KernelHistory, True)
             dr.kernel_history()
-        E = np.zeros((B, H, W), np.float64)
-        total_batches = np.zeros((K, H, W))
+        # float32 band images: a 6000x4000 capture with 10 bands holds ~1 GB here, not 2
+        E = np.zeros((B, H, W), np.float32)
+        total_batches = np.zeros((K, H, W), np.float32)
         per_band = []
         try:
             if self.method == "fast":
@@ -275,7 +276,7 @@ class CaptureSession:
                 E, info = self._fast_renderer().render_bands(
                     Lb, PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm),
                     background_radiance=0.0)
-                E = np.asarray(E, np.float64)
+                E = np.asarray(E, np.float32)
                 per_band = [{"center_nm": float(c), "time_s": (time.perf_counter() - t0) / B} for c in self.bands.center_nm]
                 rel_total = float("nan")
                 if bar:
@@ -287,7 +288,7 @@ class CaptureSession:
                     self.scene.set_eta(self.eta[b])
                     if has_display:
                         self.scene.set_display(black[b] + lin @ P[b])
-                    imgs = np.zeros((K, H, W))
+                    imgs = np.zeros((K, H, W), np.float32)
                     for j in range(K):
                         if bar:
                             bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
@@ -335,8 +336,12 @@ class CaptureSession:
         render_time = time.perf_counter() - t_start
 
         # sensor and ISP
+        from simcapture.camera import NoiseSwitches
+
+        switches = (NoiseSwitches() if p.noise == "all" else NoiseSwitches.none() if p.noise == "none"
+                    else NoiseSwitches.only(*p.noise.split(",")))
         rng = np.random.default_rng(_seed(p.seed, 0x5E45))
-        sens = compute_raw(E, self.bands, cfg, rng)
+        sens = compute_raw(E, self.bands, cfg, rng, switches)
         # display white balance and colour matrix: the lab's calibration display (also for 3-D scenes)
         rgb, isp_info = process_raw(sens.raw_dn, cfg, IspConfig(), bands=self.bands, lcd=self.lcd)
         qe = sensor_band_qe(self.bands, cfg)
@@ -375,7 +380,7 @@ class CaptureSession:
             "bands": {"all": self.all_bands.to_dict(), "selection": self.selection.to_dict(), "per_band": per_band},
             "lit_fraction": self.lit_fraction, "lit_pixels": int(len(self.lit_idx)),
             "sensor": dataclasses.asdict(cfg), "isp": isp_info,
-            "saturated_fraction": sens.saturated_fraction,
+            "saturated_fraction": sens.saturated_fraction, "noise_switches": dataclasses.asdict(switches),
             "mc_rel_error": rel_total if np.isfinite(rel_total) else None,
             "mc_error_method": f"RMS over lit pixels of the standard error of the mean of {K} independent batches, "
                                f"of the band-width-weighted irradiance, relative to its mean",

@@ -264,3 +264,21 @@ def test_lensfollow_agrees_with_mitsuba_path_integrator(mono_variant):
     ratio = out["lensfollow"][lit].mean() / out["path"][lit].mean()
     # ghosts (internal reflections, ~0.4 % per surface pair) only add light in path: ratio slightly < 1
     assert 0.95 < ratio < 1.005, ratio
+
+
+def test_noise_off_gives_the_expected_raw(mono_variant, tmp_path):
+    """noise=none skips every noise stage: the raw is the noise-free expectation (deterministic in the seed
+    of the sensor, only the MC samples differ)."""
+    from simcapture.camera import expected_raw
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "noise": "none"})
+    rec = sess.capture(None, tmp_path, seed=4, save_bands=True)
+    assert not any(rec["noise_switches"].values())
+    raw = io.read_exr(tmp_path / "capture_raw.exr")["raw"]
+    bands = io.read_exr(tmp_path / "bands.exr")
+    E = np.stack([bands[f"E_{c:.1f}nm"] for c in sess.bands.center_nm])
+    cfg = sess.sensor_config
+    np.testing.assert_allclose(raw, expected_raw(E, sess.bands, cfg), rtol=1e-5, atol=1e-3)
+    with pytest.raises(ParameterError, match="noise"):
+        resolve_params("scenes/lcd.xml", {"noise": "shot,gremlins"})
