@@ -114,17 +114,27 @@ def _make_class():
             throughput = mi.Spectrum(1.0)
             result = mi.Spectrum(0.0)
             alive = mi.Bool(active)
+            jit = dr.is_jit_v(mi.Float)
+            lens_ids = {sh.id() for sh in lens_shapes}
             for _ in range(self.max_interfaces + 1):
+                if not jit and not alive:
+                    break
                 si = scene.ray_intersect(ray, alive)
                 hit = alive & si.is_valid()
                 # emission of the first emitter reached (front side only, as the area emitter defines)
                 emitter = si.emitter(scene, hit)
-                hit_em = hit & (emitter != None)  # noqa: E711 (drjit pointer comparison)
-                result += dr.select(hit_em, throughput * emitter.eval(si, hit_em), 0.0)
-                on_lens = mi.Bool(False)
-                for sh in lens_shapes:
-                    on_lens |= si.shape == mi.ShapePtr(sh)
-                on_lens &= hit & ~hit_em
+                if jit:
+                    hit_em = hit & (emitter != None)  # noqa: E711 (drjit pointer comparison)
+                    result += dr.select(hit_em, throughput * emitter.eval(si, hit_em), 0.0)
+                    on_lens = mi.Bool(False)
+                    for sh in lens_shapes:
+                        on_lens |= si.shape == mi.ShapePtr(sh)
+                    on_lens &= hit & ~hit_em
+                else:  # scalar fallback: one ray, Python objects and bools
+                    hit_em = bool(hit) and emitter is not None
+                    if hit_em:
+                        result += throughput * emitter.eval(si, True)
+                    on_lens = (bool(hit) and not hit_em and si.shape is not None and si.shape.id() in lens_ids)
                 # refraction about the shading normal, unpolarised Fresnel transmittance
                 wi = si.to_local(-ray.d)
                 cos_i = mi.Frame3f.cos_theta(wi)
@@ -132,7 +142,7 @@ def _make_class():
                 wo_local = mi.refract(wi, cos_t, eta_ti)
                 tir = F >= 1.0
                 throughput *= dr.select(on_lens, 1.0 - F, 1.0)
-                alive = on_lens & ~tir
+                alive = (on_lens & ~tir) if jit else (on_lens and not bool(tir))
                 wo = si.to_world(wo_local)
                 ray = si.spawn_ray(wo)
             return result, mi.Bool(True), []

@@ -432,13 +432,29 @@ class RenderScene:
         self.load_time_s = time.perf_counter() - t0
 
     # -- placeholders ----------------------------------------------------------------------------
+    def _assign(self, key: str, value) -> None:
+        """``params[key] = value``; in a scalar variant bypassing SceneParameters' equality check, which
+        compares the old and new arrays element-wise and fails when the shape changes."""
+        if self.jit:
+            self.params[key] = value
+            return
+        cur, value_type, _node, _flags = self.params.properties[key]
+        self.params.set_dirty(key)
+        if value_type is None:
+            self.params.set_property(cur, value)
+        else:
+            self.params.set_property(cur, value_type, value)
+
     def _set_mesh(self, shape_id: str, V, F, N) -> None:
         import mitsuba as mi
 
-        pr = self.params
-        pr[f"{shape_id}.vertex_positions"] = mi.Float(np.ascontiguousarray(V, dtype=np.float32).ravel())
-        pr[f"{shape_id}.vertex_normals"] = mi.Float(np.ascontiguousarray(N, dtype=np.float32).ravel())
-        pr[f"{shape_id}.faces"] = mi.UInt32(np.ascontiguousarray(F, dtype=np.uint32).ravel())
+        import drjit as dr
+
+        fl = mi.Float if self.jit else dr.scalar.ArrayXf
+        ui = mi.UInt32 if self.jit else dr.scalar.ArrayXu
+        self._assign(f"{shape_id}.vertex_positions", fl(np.ascontiguousarray(V, dtype=np.float32).ravel()))
+        self._assign(f"{shape_id}.vertex_normals", fl(np.ascontiguousarray(N, dtype=np.float32).ravel()))
+        self._assign(f"{shape_id}.faces", ui(np.ascontiguousarray(F, dtype=np.uint32).ravel()))
 
     def set_eta(self, eta: float) -> None:
         """Lens IOR for the next render: the integrator's opaque value (lensfollow) or the BSDF's eta (path)."""
@@ -464,11 +480,8 @@ class RenderScene:
         if a.ndim != 2:
             raise ValueError(f"set_display: radiance must be (H, W), got shape {a.shape}")
         a = a[r0:r1, c0:c1][::-1]
-        if not self.jit:
-            a = np.repeat(a[..., None], 3, axis=2)  # scalar_rgb fallback: equal channels
-            self.params[self.texture_key] = mi.TensorXf(np.ascontiguousarray(a))
-        else:
-            self.params[self.texture_key] = mi.TensorXf(np.ascontiguousarray(a[..., None]))
+        # one channel in every variant (scalar_rgb evaluates it as a grey spectrum: equal channels)
+        self._assign(self.texture_key, mi.TensorXf(np.ascontiguousarray(a[..., None])))
         self.params.update()
 
     # -- rendering --------------------------------------------------------------------------------

@@ -282,3 +282,23 @@ def test_noise_off_gives_the_expected_raw(mono_variant, tmp_path):
     np.testing.assert_allclose(raw, expected_raw(E, sess.bands, cfg), rtol=1e-5, atol=1e-3)
     with pytest.raises(ParameterError, match="noise"):
         resolve_params("scenes/lcd.xml", {"noise": "shot,gremlins"})
+
+
+def test_scalar_fallback_renders_the_same_irradiance(mono_variant, tmp_path):
+    """scalar_rgb (no JIT: mi.render per film, Python integrator per ray) vs the JIT variant."""
+    import mitsuba as mi
+
+    from simcapture.render.session import CaptureSession
+
+    means = {}
+    try:
+        for v in ("scalar_rgb", mono_variant):
+            mi.set_variant(v)
+            sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "resolution": "24x16", "spp": "16"})
+            assert sess.variant == v
+            sess.capture(np.full((16, 24, 3), 200, np.uint8), tmp_path / v, seed=1, save_bands=True)
+            bands = io.read_exr(tmp_path / v / "bands.exr")
+            means[v] = np.mean([a.mean() for k, a in bands.items() if k.startswith("E_")])
+    finally:
+        mi.set_variant(mono_variant)
+    assert means["scalar_rgb"] == pytest.approx(means[mono_variant], rel=0.05)
