@@ -302,3 +302,45 @@ def test_scalar_fallback_renders_the_same_irradiance(mono_variant, tmp_path):
     finally:
         mi.set_variant(mono_variant)
     assert means["scalar_rgb"] == pytest.approx(means[mono_variant], rel=0.05)
+
+
+def test_pinhole_and_ideal_lens_irradiance_ratio(mono_variant, tmp_path):
+    """Same display through a 0.2 mm pinhole and the 23.5 mm ideal lens: central irradiance ratio
+    (d/D)^2 (s_ideal/s_pinhole)^2 -- both pi L r^2 / s^2 on axis (the pinhole's image is blurred by
+    its own diameter, so compare a uniform central patch)."""
+    from simcapture.render.session import CaptureSession
+
+    flat = np.full((64, 64, 3), 180, np.uint8)
+    E, s = {}, {}
+    for scene in ("lcd_ideal", "lcd_pinhole"):
+        sess = CaptureSession(f"scenes/{scene}.xml", {**SMALL, "spp": "32"})
+        sess.capture(flat, tmp_path / scene, seed=1, save_bands=True)
+        b = io.read_exr(tmp_path / scene / "bands.exr")
+        E[scene] = np.mean([a[12:20, 20:28].mean() for k, a in b.items() if k.startswith("E_")])
+        s[scene] = sess.plan.sensor_z_mm
+        lens = sess.plan.lens
+    expected = (lens.stop.diameter_mm / 23.5) ** 2 * (s["lcd_ideal"] / s["lcd_pinhole"]) ** 2
+    assert E["lcd_pinhole"] / E["lcd_ideal"] == pytest.approx(expected, rel=0.05)
+
+
+def test_depth_scene_blur_grows_away_from_the_focus(mono_variant, tmp_path):
+    """depth.xml: checkerboards at 0.5, 1, 2, 5 m, focus at 1.2 m: the 1 m board keeps the most contrast."""
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/depth.xml", {"resolution": "120x80", "spp": "16", "gt_spp": "4", "batches": "2",
+                                               "bands": "rgb_3"})
+    assert not sess.scene.has_display
+    rec = sess.capture(None, tmp_path, seed=0, save_bands=True)
+    b = io.read_exr(tmp_path / "bands.exr")
+    img = np.mean([a for k, a in b.items() if k.startswith("E_")], axis=0)
+    H, W = img.shape
+    pitch = rec["params"]["pixel_pitch_um"] * 1e-3
+    m_per_tan = sess.plan.sensor_z_mm  # film x = f * tan(angle) (small-field approximation)
+    contrast = {}
+    for name, t, y in (("0.5m", -0.30, -0.05), ("1m", -0.10, -0.05), ("2m", 0.10, 0.05), ("5m", 0.30, 0.05)):
+        cx = W / 2 + t * m_per_tan / pitch  # upright read-out: scene +x to the right, +y up
+        cy = H / 2 - y * m_per_tan / pitch
+        half = 0.05 * m_per_tan / pitch  # inner part of the board (its half size is 0.08 rad)
+        patch = img[int(cy - half):int(cy + half), int(cx - half):int(cx + half)]
+        contrast[name] = patch.std() / patch.mean()
+    assert contrast["1m"] > contrast["0.5m"] and contrast["1m"] > contrast["5m"], contrast
