@@ -269,14 +269,14 @@ def _fast(session, settings):
     Lb = np.stack([np.full((20, 30), black[b] + P[b].sum()) for b in range(len(session.bands))])  # white
     w_mm, h_mm = session.lcd.shown_size_mm
     E, _ = fr.render_bands(Lb, PanelGeometry(w_mm, h_mm, p.display_x_mm, p.display_y_mm), background_radiance=0.0)
-    return E
+    return E, fr
 
 
 @pytest.fixture(scope="module")
 def ideal_fast(ideal):
     from simcapture.psf.fast import FastSettings
 
-    return _fast(ideal, FastSettings(rays_per_psf=4096, n_rings=4))
+    return _fast(ideal, FastSettings(rays_per_psf=4096, n_rings=4))  # (E white (B, H, W), renderer)
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -288,7 +288,7 @@ def ideal_fast(ideal):
 def test_fast_matches_trace_flat_field_ideal(ideal, ideal_white, ideal_fast):
     _, _, E_tr = ideal_white
     rows, cols = CENTRE
-    ratio = ideal_fast[:, rows, cols].sum() / E_tr[:, rows, cols].sum()
+    ratio = ideal_fast[0][:, rows, cols].sum() / E_tr[:, rows, cols].sum()
     assert ratio == pytest.approx(1.0, abs=0.01)
 
 
@@ -302,14 +302,15 @@ def test_fast_relative_illumination_ideal_is_cos4(ideal, ideal_fast):
     x, y = film_xy_mm(p.resolution[1], p.resolution[0], p.pixel_pitch_um)
     cos4 = (s * s / (s * s + x * x + y * y)) ** 2
     c, e = (slice(18, 22), slice(28, 32)), (slice(18, 22), slice(46, 48))
-    got = ideal_fast.sum(0)[e].mean() / ideal_fast.sum(0)[c].mean()
+    got = ideal_fast[0].sum(0)[e].mean() / ideal_fast[0].sum(0)[c].mean()
     assert got == pytest.approx(cos4[e].mean() / cos4[c].mean(), abs=0.003)
 
 
 def test_fast_matches_trace_thin_plate(thinplate, tmp_path):
-    """3 mm thin plate: fast vs trace flat field at the centre and the centre/edge ratio, to 2.5 %.
+    """3 mm thin plate: fast vs trace flat field at the centre and the centre/edge ratio, to 1.5 %.
 
-    Trace at 256 spp; 6x8 blocks (MC error of a block mean ≈ 0.5 %, from the batch spread).
+    Trace at 256 spp (MC rel. error 2.2 % per pixel from the batch spread: 0.3-0.5 % for the block means).
+    Measured: centre 0.9997, edge/centre fast 0.9377 vs trace 0.9354.
     """
     from simcapture.psf.fast import FastSettings
 
@@ -317,13 +318,33 @@ def test_fast_matches_trace_thin_plate(thinplate, tmp_path):
                       overrides={"spp": 256, "batches": 4, "gt_spp": 4}, save_bands=True)
     bands = io.read_exr(tmp_path / "bands.exr")
     E_tr = np.stack([bands[f"E_{c:.1f}nm"] for c in thinplate.bands.center_nm])
-    E_fa = _fast(thinplate, FastSettings(rays_per_psf=16384, n_rings=6))
+    E_fa, _ = _fast(thinplate, FastSettings(rays_per_psf=16384, n_rings=6))
     c, e = (slice(17, 23), slice(26, 34)), (slice(17, 23), slice(42, 46))
     centre = E_fa[:, c[0], c[1]].sum() / E_tr[:, c[0], c[1]].sum()
     ri_fa = E_fa.sum(0)[e].mean() / E_fa.sum(0)[c].mean()
     ri_tr = E_tr.sum(0)[e].mean() / E_tr.sum(0)[c].mean()
-    assert centre == pytest.approx(1.0, abs=0.025)
-    assert ri_fa == pytest.approx(ri_tr, abs=0.025)
+    assert centre == pytest.approx(1.0, abs=0.015)
+    assert ri_fa == pytest.approx(ri_tr, abs=0.015)
+    assert ri_tr < 0.96  # the edge block is dimmer (cos⁴, vignetting): the ratio test has teeth
+
+
+def test_fast_path_orientation_top_left(ideal, ideal_fast):
+    """The fast path gets the display array un-mirrored (ARCHITECTURE): the block lands top-left, at the
+    hand projection (same place as in the trace), within 0.3 px."""
+    from simcapture.display import linear_rgb, load_display_image
+    from simcapture.psf.fast import PanelGeometry
+
+    fr = ideal_fast[1]
+    P, black = ideal._band_radiance()
+    lin = linear_rgb(load_display_image(_block_image(), ideal.lcd), ideal.lcd)
+    Lb = np.stack([black[b] + lin @ P[b] for b in range(len(ideal.bands))])
+    E, _ = fr.render_bands(Lb, PanelGeometry(*ideal.lcd.shown_size_mm), background_radiance=0.0)
+    img = E.sum(axis=0)
+    H, W = img.shape
+    q = [img[:H // 2, :W // 2].mean(), img[:H // 2, W // 2:].mean(), img[H // 2:, :W // 2].mean(),
+         img[H // 2:, W // 2:].mean()]
+    assert int(np.argmax(q)) == 0, f"fast path: quadrant means TL, TR, BL, BR = {np.round(q, 6)}"
+    assert _coverage_centroid(img, H, W) == pytest.approx(_hand_block_position("ideal", ideal), abs=0.3)
 
 
 # ------------------------------------------------------------------------------------------------
