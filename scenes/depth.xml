@@ -21,6 +21,7 @@
     <default name="display_x" value="0"/>                   <!-- display centre offset, mm -->
     <default name="display_y" value="0"/>
     <default name="display_yaw" value="0"/>                 <!-- rotation about +y, degrees -->
+    <default name="display_roll" value="0"/>                <!-- rotation about +z (optical axis), degrees -->
     <default name="white_luminance" value="80"/>            <!-- cd/m^2 -->
     <default name="texture" value="auto"/>                  <!-- display texture grid: auto | native | WxH -->
     <default name="resolution" value="600x400"/>            <!-- film pixels (binned: 10x10 of 5.97 um) -->

@@ -34,6 +34,7 @@
     <default name="display_x" value="0"/>                   <!-- display centre offset, mm -->
     <default name="display_y" value="0"/>
     <default name="display_yaw" value="0"/>                 <!-- rotation about +y, degrees -->
+    <default name="display_roll" value="0"/>                <!-- rotation about +z (optical axis), degrees -->
     <default name="white_luminance" value="80"/>            <!-- cd/m^2 -->
     <default name="texture" value="auto"/>                  <!-- display texture grid: auto | native | WxH -->
     <default name="resolution" value="600x400"/>            <!-- film pixels (binned: 10x10 of 5.97 um) -->
@@ -116,6 +117,7 @@
     <shape type="rectangle" id="display">
         <transform name="to_world">
             <scale x="$display_half_w" y="$display_half_h"/>
+            <rotate z="1" angle="$display_roll"/>
             <rotate y="1" angle="$display_yaw"/>
             <translate x="$display_x" y="$display_y" z="$display_z"/>
         </transform>

@@ -17,6 +17,7 @@ display                      :mod:`simcapture.display` LCD preset
 display_distance   mm        display plane distance in front of the lens' first vertex
 display_x/_y       mm        display centre offset from the axis
 display_yaw        deg       display rotation about +y
+display_roll       deg       display rotation about the optical axis (+z), applied before the yaw
 white_luminance    cd/m²     luminance of the display's white
 texture                      display texture grid: ``auto`` (≈ 2 texels per film-pixel footprint,
                              area-averaged), ``native`` (the panel grid) or ``WxH``
@@ -122,6 +123,7 @@ class CaptureParams:
     display_x_mm: float = 0.0
     display_y_mm: float = 0.0
     display_yaw_deg: float = 0.0
+    display_roll_deg: float = 0.0
     white_luminance_cd_m2: float = 80.0
     texture: str | tuple = "auto"
     resolution: tuple[int, int] = (600, 400)
@@ -194,6 +196,7 @@ PARAMETERS = {
     "display_x": ("display_x_mm", lambda n, v: _float(n, v)),
     "display_y": ("display_y_mm", lambda n, v: _float(n, v)),
     "display_yaw": ("display_yaw_deg", lambda n, v: _float(n, v)),
+    "display_roll": ("display_roll_deg", lambda n, v: _float(n, v)),
     "white_luminance": ("white_luminance_cd_m2", lambda n, v: _float(n, v, positive=True)),
     "texture": ("texture", _texture),
     "resolution": ("resolution", _resolution),

@@ -242,7 +242,7 @@ def _display_plan(p: CaptureParams, lcd, mapping: dict, film_half_mm: tuple[floa
     x0, x1, y0, y1 = -w_mm / 2, w_mm / 2, -h_mm / 2, h_mm / 2  # display-local extent (mm)
     rho, r = np.asarray(mapping["rho_mm"]), np.asarray(mapping["r_film_mm"])
     r = np.maximum.accumulate(np.maximum(r, 0.0))  # monotone envelope (conservative: sees more)
-    if p.display_yaw_deg == 0.0 and len(r) >= 2 and r[-1] > r[0]:
+    if p.display_yaw_deg == 0.0 and p.display_roll_deg == 0.0 and len(r) >= 2 and r[-1] > r[0]:
         # film boundary -> display plane (inverse radial mapping; the image is inverted)
         t = np.linspace(-1, 1, 65)
         fx = np.concatenate([t * film_half_mm[0], np.full_like(t, film_half_mm[0]), t * film_half_mm[0],
@@ -362,7 +362,7 @@ def plan_scene(p: CaptureParams) -> ScenePlan:
         # the clipped rectangle's centre: local offset rotated by the yaw (local x -> (cos, 0, -sin)),
         # then the pose offset
         "display_x": p.display_x_mm + cx * math.cos(yaw), "display_y": p.display_y_mm + cy,
-        "display_z": -o - cx * math.sin(yaw), "display_yaw": p.display_yaw_deg,
+        "display_z": -o - cx * math.sin(yaw), "display_yaw": p.display_yaw_deg, "display_roll": p.display_roll_deg,
         "spp": p.spp, "gt_spp": p.gt_spp, "integrator": p.integrator, "max_depth": p.max_depth,
     }
     return plan

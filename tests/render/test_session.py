@@ -344,3 +344,18 @@ def test_depth_scene_blur_grows_away_from_the_focus(mono_variant, tmp_path):
         patch = img[int(cy - half):int(cy + half), int(cx - half):int(cx + half)]
         contrast[name] = patch.std() / patch.mean()
     assert contrast["1m"] > contrast["0.5m"] and contrast["1m"] > contrast["5m"], contrast
+
+
+def test_display_roll_turns_the_image_counterclockwise(mono_variant, tmp_path):
+    """display_roll = +90 deg (about +z, toward the camera): the image's top-left block moves to the
+    bottom-left as the camera sees it (counterclockwise)."""
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "display_roll": "90"})
+    sess.capture(_asym_image(), tmp_path, seed=1)
+    gt = io.read_exr(tmp_path / "gt_rgb.exr")["RGB"].mean(axis=2)
+    ys, xs = np.nonzero(gt > 0.5 * gt.max())
+    lit_y, lit_x = np.nonzero(gt > 0.02 * gt.max())
+    assert xs.mean() < lit_x.mean() and ys.mean() > lit_y.mean()
+    # the rotated panel is taller than wide on the film
+    assert np.ptp(lit_y) > np.ptp(lit_x)
