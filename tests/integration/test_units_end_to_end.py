@@ -516,3 +516,48 @@ def test_pinhole_raw_matches_L_A_cos4_over_d2(pinhole, tmp_path):
     want = np.array([cfa_block_means(K * (e0[k] * cos4 + 0.2 * t), rows, cols)[k] for k in range(3)])
     got = cfa_block_means(raw - 512.0, rows, cols)
     np.testing.assert_allclose(got / want, 1.0, atol=0.015, err_msg=f"got {got.round(1)}, hand {want.round(1)}")
+
+
+# ------------------------------------------------------------------------------------------------
+# 6. ISP scale and display pose (sign of display_x / display_y and the frustum culling)
+# ------------------------------------------------------------------------------------------------
+def test_isp_white_is_neutral_at_the_green_raw_level(ideal, ideal_white, tmp_path_factory):
+    """capture_rgb of the display white is neutral and equals (G raw - black)/(white - black) (header:
+    '1 = raw white level before WB', WB normalised to G, colour matrix M·1 = 1); gt_rgb the same, 1 %."""
+    rec, raw, _ = ideal_white
+    out = rec["out_dir"]
+    rows, cols = CENTRE
+    g_norm = cfa_block_means(raw - 512.0, rows, cols)[1] / (16383.0 - 512.0)
+    for name in ("capture_rgb.exr", "gt_rgb.exr"):
+        rgb = io.read_exr(f"{out}/{name}")["RGB"][rows, cols].reshape(-1, 3).mean(axis=0)
+        np.testing.assert_allclose(rgb / g_norm, 1.0, atol=0.01, err_msg=f"{name}: {rgb} vs G level {g_norm:.4f}")
+
+
+def test_display_offset_moves_the_image_up_and_right(mono_variant, tmp_path):
+    """display_x = +300 mm, display_y = +180 mm (ideal lens): the panel's left and bottom edges land at
+    film x = m (300 - w/2), y = m (180 - h/2), m = s/o, i.e. just right of and below the axis; the lit
+    area is the top-right (light is counted as coverage E / E_hand, so edges are sub-pixel)."""
+    from simcapture.render import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "display_x": "300", "display_y": "180"})
+    sess.capture(np.full((40, 60, 3), 255, np.uint8), tmp_path, seed=8, overrides={"spp": 32}, save_bands=True)
+    bands = io.read_exr(tmp_path / "bands.exr")
+    E = np.stack([bands[f"E_{c:.1f}nm"] for c in sess.bands.center_nm]).sum(axis=0)
+    p = sess.params
+    geo0, s = ideal_axis_E_over_L(44.0, p.display_distance_mm, 23.5)
+    L = hand_white_radiance(sess.lcd.white_luminance_cd_m2)
+    x, y = film_xy_mm(p.resolution[1], p.resolution[0], p.pixel_pitch_um)
+    cos4 = (s * s / (s * s + x * x + y * y)) ** 2
+    m_wl = (WL >= 400) & (WL <= 700)
+    cover = E / (np.trapezoid(L[m_wl], WL[m_wl]) / 300.0 * geo0 * cos4)  # band sum = 10 x mean over 400-700
+    cover /= len(sess.bands)
+    H, W = cover.shape
+    pitch = p.pixel_pitch_um * 1e-3
+    m = s / p.display_distance_mm
+    w_mm, h_mm = sess.lcd.shown_size_mm
+    left_px = W / 2 + m * (300 - w_mm / 2) / pitch  # from the film's left edge
+    bottom_px = H / 2 + m * (h_mm / 2 - 180) / pitch  # from the film's top edge
+    # an edge pixel's coverage is a binomial MC estimate (±0.08 px at 32 spp): average over 17-27 lines
+    assert np.mean(W - cover[:H // 2 - 3].sum(axis=1)) == pytest.approx(left_px, abs=0.08)
+    assert np.mean(cover[:, W // 2 + 3:].sum(axis=0)) == pytest.approx(bottom_px, abs=0.08)
+    assert cover[:H // 2 - 2, W // 2 + 2:].min() > 0.98 and cover[H // 2 + 3:, :W // 2 - 2].max() < 0.01
