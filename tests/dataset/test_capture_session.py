@@ -17,13 +17,27 @@ TRACE = dict(method="trace", lens="peng2019_3mm_folded", width=32, height=24, sp
              extra_defines={"gt_spp": "4", "batches": "2"}, variations=False)
 
 
-def _diff(a: dict, b: dict) -> str:
-    """Which fields of which samples differ (a readable assertion message)."""
+def _flat(d, prefix=""):
+    if isinstance(d, dict):
+        out = {}
+        for k, v in d.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix.rstrip("."): d}
+
+
+def _diff(a: dict, b: dict, out_a=None, out_b=None) -> str:
+    """Which fields of which samples differ, and where their capture.json differ (minus timings)."""
     out = []
     for k in sorted(set(a) | set(b)):
         ra, rb = a.get(k, {}), b.get(k, {})
-        out += [f"{k}.{f}: {str(ra.get(f))[:200]} != {str(rb.get(f))[:200]}" for f in sorted(set(ra) | set(rb))
-                if ra.get(f) != rb.get(f)]
+        fields = [f for f in sorted(set(ra) | set(rb)) if ra.get(f) != rb.get(f)]
+        out += [f"{k}.{f}: {str(ra.get(f))[:200]} != {str(rb.get(f))[:200]}" for f in fields]
+        if fields and out_a is not None:
+            ja, jb = (_flat(json.loads((o / "samples" / k / "capture.json").read_text())) for o in (out_a, out_b))
+            keys = [x for x in sorted(set(ja) | set(jb)) if ja.get(x) != jb.get(x)
+                    and not any(t in x for t in ("time", "out_dir", "files.", "codegen"))]
+            out += [f"  capture.json {x}: {str(ja.get(x))[:120]} != {str(jb.get(x))[:120]}" for x in keys[:30]]
     return "\n".join(out)
 
 
@@ -37,7 +51,7 @@ def test_trace_dataset_serial_vs_pool_identical(tmp_path, image_dir):
     s2 = generate(cfg, out=tmp_path / "pool", workers=2, progress=False)
     assert (s1.done, s1.failed, s2.done, s2.failed) == (4, 0, 4, 0), s1.failures
     a, b = _comparable(tmp_path / "serial"), _comparable(tmp_path / "pool")
-    assert a == b, _diff(a, b)                       # bit-identical images whatever the worker count
+    assert a == b, _diff(a, b, tmp_path / "serial", tmp_path / "pool")   # bit-identical whatever the worker count
     assert verify(tmp_path / "pool").ok
     rec = next(iter(a.values()))
     # the record carries the simulator's error estimate and the session's parameters

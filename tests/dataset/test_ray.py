@@ -7,7 +7,7 @@ import pytest
 from simcapture.dataset import comparable_record, generate, latest_records, read_manifest, verify
 
 from .conftest import write_config
-from .test_capture_session import TRACE
+from .test_capture_session import TRACE, _diff
 
 ray = pytest.importorskip("ray")
 
@@ -43,4 +43,6 @@ def test_ray_trace_matches_serial(tmp_path, image_dir, local_ray):
     serial = generate(cfg, workers=1, progress=False)
     on_ray = generate(cfg, out=tmp_path / "ray", workers=2, executor="ray", progress=False)
     assert serial.done == on_ray.done == 4
-    assert _comparable(tmp_path / "serial") == _comparable(tmp_path / "ray")
+    a = {r["sample_id"]: r for r in _comparable(tmp_path / "serial")}
+    b = {r["sample_id"]: r for r in _comparable(tmp_path / "ray")}
+    assert a == b, _diff(a, b, tmp_path / "serial", tmp_path / "ray")
