@@ -87,7 +87,8 @@ class JobSummary:
         lines = [
             f"dataset {self.out}: {self.done} done, {self.failed} failed, {self.pending} pending of {self.planned} planned",
             f"this run: {self.run_done} done, {self.run_failed} failed, {self.skipped} already finished; "
-            f"{self.wall_s:.1f} s wall ({self.samples_per_hour:.0f} samples/h, {self.workers} {self.executor} worker(s))",
+            f"{self.wall_s:.1f} s wall ({self.samples_per_hour:.0f} samples/h, "
+            f"{self.workers or 'one per cluster CPU,'} {self.executor} worker(s))",
             f"mean MC relative error (done samples): {err}; disk used by samples: {self.disk_bytes / 2**20:.1f} MiB",
         ]
         for sid, reason in self.failures[:10]:
@@ -331,12 +332,13 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
     records, _ = read_manifest(out / MANIFEST_NAME)
     latest = latest_records(records)
     todo = [s for s in specs if not sample_finished(latest.get(s.sample_id), samples_dir, retry_failed)]
-    summary = JobSummary(out=str(out), skipped=len(specs) - len(todo), executor=executor if (workers or 0) != 1 else "serial")
+    serial = executor == "pool" and workers == 1
+    summary = JobSummary(out=str(out), skipped=len(specs) - len(todo), executor="serial" if serial else executor)
     if limit is not None:
         todo = todo[:max(0, limit)]
     by_id = {s.sample_id: s for s in todo}
     from .executors import default_workers
-    summary.workers = workers or (default_workers() if executor == "pool" else 0)
+    summary.workers = workers or (default_workers() if executor == "pool" else 0)   # 0: one Ray actor per cluster CPU
 
     from tqdm import tqdm
 
