@@ -328,6 +328,21 @@ def test_fast_matches_trace_thin_plate(thinplate, tmp_path):
     assert ri_tr < 0.96  # the edge block is dimmer (cos⁴, vignetting): the ratio test has teeth
 
 
+def test_fast_matches_trace_pinhole(pinhole, tmp_path):
+    """Pinhole (no etendue question: rays go straight): fast vs trace flat field and edge/centre, 1 %.
+    Measured: 0.9987; edge/centre 0.9518 vs 0.9518."""
+    from simcapture.psf.fast import FastSettings
+
+    pinhole.capture(np.full((40, 60, 3), 255, np.uint8), tmp_path, seed=3, save_bands=True)
+    bands = io.read_exr(tmp_path / "bands.exr")
+    E_tr = np.stack([bands[f"E_{c:.1f}nm"] for c in pinhole.bands.center_nm])
+    E_fa, _ = _fast(pinhole, FastSettings(rays_per_psf=1024, n_rings=4))
+    c, e = CENTRE, (slice(18, 22), slice(40, 44))
+    assert E_fa[:, c[0], c[1]].sum() / E_tr[:, c[0], c[1]].sum() == pytest.approx(1.0, abs=0.01)
+    ri_tr = E_tr.sum(0)[e].mean() / E_tr.sum(0)[c].mean()
+    assert E_fa.sum(0)[e].mean() / E_fa.sum(0)[c].mean() == pytest.approx(ri_tr, abs=0.005)
+
+
 def test_fast_path_orientation_top_left(ideal, ideal_fast):
     """The fast path gets the display array un-mirrored (ARCHITECTURE): the block lands top-left, at the
     hand projection (same place as in the trace), within 0.3 px."""
