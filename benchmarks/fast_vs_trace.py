@@ -61,7 +61,7 @@ def main(argv=None) -> dict:
     for i, img in enumerate(IMAGES):
         L = report.display_radiance(sess, img)
         ref_ch, ref_var, ref_run = report.reference(sess, L, args.ref_spp, 8, seed=100 + i)
-        masks = report.regions(ref_ch)
+        masks = report.regions(fr.footprint(report._panel(sess)))
         E, t_fast, info = report.fast_bands(fr, sess, L)
         mf = report.error_metrics(report.to_channels(sess, E), ref_ch, ref_var, masks)
         e_fast = mf["all"]["all"]["rel_rmse"]

@@ -23,8 +23,8 @@ and ``Var(r)`` is estimated per pixel from the reference's independent batches (
 batch means / K). So the reported **relative RMSE** ``sqrt(mean(x - r)² - mean Var(r)) / rms(r)`` is
 unbiased by the reference's own Monte Carlo noise (both the raw value and the reference noise are in
 the JSON). **PSNR** ``= 10 log10(max(r)² / MSE)`` uses the same noise-corrected MSE, per channel.
-Regions: all pixels the display lights (reference > 1e-3 of its maximum), and the **centre**
-(film radius < half of the lit region's radius) vs the **outer** field.
+Regions: the film pixels that lie entirely on the display's image (its inverse-distorted footprint),
+split into the **centre** (film radius < half of the footprint's radius) and the **outer** field.
 
 Timings are wall-clock on this machine; the fast path's one-off set-up (pilot trace, PSF map,
 eigen-PSFs; reusable for every image of a dataset) is reported apart from its per-image time.
@@ -48,10 +48,11 @@ __all__ = ["FAST_PRESETS", "TraceRun", "display_radiance", "trace_bands", "make_
 
 #: fast-path settings swept by the report, coarse to fine
 FAST_PRESETS: dict[str, FastSettings] = {
-    "coarse": FastSettings(n_rings=5, rays_per_psf=4096, rank_tol=3e-2, max_rank=16),
-    "medium": FastSettings(n_rings=8, rays_per_psf=16384, rank_tol=1e-2, max_rank=32),
+    "coarse": FastSettings(supersample=1, n_rings=5, rays_per_psf=8192, rank_tol=1e-2, max_rank=24, tail_max_rank=8),
+    "medium": FastSettings(supersample=2, n_rings=8, rays_per_psf=16384, max_rank=48, tail_max_rank=16),
     "default": FastSettings(),
-    "fine": FastSettings(n_rings=14, rays_per_psf=65536, rank_tol=1e-3, max_rank=128),
+    "fine": FastSettings(supersample=2, n_rings=14, rays_per_psf=65536, rank_tol=3e-4, max_rank=160,
+                         tail_max_rank=48),
 }
 
 CHANNELS = ("R", "G", "B")
@@ -114,6 +115,12 @@ def make_fast(sess, settings: FastSettings) -> tuple[FastRenderer, float]:
     return fr, time.perf_counter() - t0
 
 
+def _panel(sess) -> PanelGeometry:
+    p = sess.params
+    w_mm, h_mm = sess.lcd.shown_size_mm
+    return PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm)
+
+
 def fast_bands(fr: FastRenderer, sess, radiance: np.ndarray) -> tuple[np.ndarray, float, dict]:
     """Fast-path band stack ``(B, H, W)`` W·m⁻²·nm⁻¹, its per-image time and info."""
     p = sess.params
@@ -137,11 +144,11 @@ def to_channels(sess, E: np.ndarray) -> np.ndarray:
     return out.reshape(*E.shape[:-3], 3, *E.shape[-2:])
 
 
-def regions(ref_ch: np.ndarray) -> dict[str, np.ndarray]:
-    """Masks ``all`` (lit), ``centre`` and ``outer`` from a reference ``(3, H, W)``."""
-    tot = ref_ch.sum(axis=0)
-    lit = tot > 1e-3 * tot.max()
-    H, W = tot.shape
+def regions(footprint: np.ndarray) -> dict[str, np.ndarray]:
+    """Masks ``all`` (film pixels fully on the display's image), ``centre`` (within half of its
+    radius) and ``outer`` (the rest), from a :meth:`FastRenderer.footprint` ``(H, W)``."""
+    lit = footprint >= 1.0
+    H, W = lit.shape
     yy, xx = np.mgrid[0:H, 0:W]
     r = np.hypot(xx - (W - 1) / 2, yy - (H - 1) / 2)
     r_max = r[lit].max() if lit.any() else 1.0
@@ -213,7 +220,7 @@ def error_vs_time(scene, defines=None, *, images=("skimage:astronaut",), ref_spp
     for img in images:
         L = display_radiance(sess, img)
         ref_ch, ref_var, ref_run = reference(sess, L, ref_spp, ref_batches, seed)
-        masks = regions(ref_ch)
+        masks = regions(next(iter(fast.values())).footprint(_panel(sess)))
         entry = {"reference": {"spp": ref_spp, "time_s": ref_run.time_s,
                                "noise_rel": error_metrics(ref_ch, ref_ch, ref_var, masks)["all"]["all"]["ref_noise_rel"]},
                  "trace": [], "fast": []}

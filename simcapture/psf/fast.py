@@ -128,15 +128,18 @@ class FastSettings:
         :class:`~simcapture.psf.svconv.SplitSVPSF`).
     tail_factor : odd binning factor of the tail grid (1: no split).
     tail_max_rank : cap on the tail's eigen-PSFs (None: ``max_rank``).
+    supersample : work on the film grid subdivided ``n x n`` and box-average at the end: the display
+        is sampled ``n²`` times per film pixel (as the trace's pixel integral does) and the pixel
+        tent of the kernels shrinks to ``1/n`` px; costs ``n²`` in the core convolution.
     """
 
     n_rings: int = 10
     arc_spacing_px: float | None = None
-    rays_per_psf: int = 65536
+    rays_per_psf: int = 32768
     support_energy: float = 0.999
     max_half_px: int | None = None
-    rank_tol: float = 3e-3
-    max_rank: int | None = 64
+    rank_tol: float = 1e-3
+    max_rank: int | None = 96
     seed: int = 0
     antialias: bool = True
     tracer: str = "auto"
@@ -144,9 +147,12 @@ class FastSettings:
     sag_tolerance_mm: float = 1e-4
     core_half_px: int = 12
     tail_factor: int = 3
-    tail_max_rank: int | None = None
+    tail_max_rank: int | None = 24
+    supersample: int = 2
 
     def __post_init__(self):
+        if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
+            raise ValueError(f"FastSettings.supersample must be an integer in 1..8, got {self.supersample!r}")
         if not (isinstance(self.tail_factor, (int, np.integer)) and self.tail_factor >= 1 and self.tail_factor % 2 == 1):
             raise ValueError(f"FastSettings.tail_factor must be an odd integer >= 1, got {self.tail_factor!r}")
         if not (isinstance(self.core_half_px, (int, np.integer)) and self.core_half_px >= 1):
@@ -199,6 +205,9 @@ class FastRenderer:
         self.lens = lens
         self.film = film
         self.settings = settings or FastSettings()
+        ss = self.settings.supersample
+        #: the internal grid: the film subdivided ``supersample`` x ``supersample`` (block-averaged at the end)
+        self.grid = FilmGrid(film.width_px * ss, film.height_px * ss, film.pixel_pitch_um / ss)
         kind = getattr(lens, "kind", "refractive")
         use_mesh = tracer is None and (self.settings.tracer == "mesh" or
                                        (self.settings.tracer == "auto" and kind == "refractive"))
@@ -252,7 +261,9 @@ class FastRenderer:
         if key == self._panel_key:
             return
         t0 = time.perf_counter()
-        s, film, lam = self.settings, self.film, self.wavelengths_nm
+        s, film, lam = self.settings, self.grid, self.wavelengths_nm
+        ss = s.supersample
+        core_half, tail_factor = s.core_half_px * ss, s.tail_factor * ss
         p = film.pitch_mm
         hx = abs(panel.center_x_mm) + panel.width_mm / 2
         hy = abs(panel.center_y_mm) + panel.height_mm / 2
@@ -301,10 +312,10 @@ class FastRenderer:
                 raise PSFMapError(f"traced image heights of band {b} are not increasing: {ring_px.tolist()}")
             arc = s.arc_spacing_px or float(np.mean(np.diff(ring_px)))
             nodes = polar_nodes(ring_px, arc)
-            split = s.tail_factor > 1 and half > s.core_half_px + s.tail_factor
+            split = tail_factor > 1 and half > core_half + tail_factor
             if split:
-                pairs = [m.split_kernels(b, int(i), pixel_pitch_um=film.pixel_pitch_um, core_half_px=s.core_half_px,
-                                         half_px=half, factor=s.tail_factor, angle_rad=float(a))
+                pairs = [m.split_kernels(b, int(i), pixel_pitch_um=film.pixel_pitch_um, core_half_px=core_half,
+                                         half_px=half, factor=tail_factor, angle_rad=float(a))
                          for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)]
                 core = np.stack([q[0] for q in pairs])
                 tail = np.stack([q[1] for q in pairs])
@@ -316,7 +327,7 @@ class FastRenderer:
             for f in range(m.n_fields):
                 j = nodes.first_node(f)
                 self.captured_energy[b, f] = float(core[j].sum() + (tail[j].sum() if tail is not None else 0.0))
-            op = split_operator(core, tail, nodes, self.shape_padded, self.center_padded, factor=s.tail_factor,
+            op = split_operator(core, tail, nodes, self.shape_padded, self.center_padded, factor=tail_factor,
                                 rel_tol=s.rank_tol, max_rank=s.max_rank, tail_max_rank=s.tail_max_rank)
             op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1,
                            core_rank=op.core.rank, tail_rank=op.tail.rank if op.tail is not None else 0)
@@ -334,6 +345,8 @@ class FastRenderer:
         self._panel_key = key
         self.info.update({"psf_map_s": t_map, "prepare_s": time.perf_counter() - t0, "half_px": half,
                           "pad_px": pad, "ranks": [op.rank for op in self.operators],
+                          "core_tail_ranks": [(op.core.rank, op.tail.rank if op.tail is not None else 0)
+                                              for op in self.operators],
                           "rank_residuals": [op.rel_residual for op in self.operators],
                           "n_nodes": [op.n_nodes for op in self.operators],
                           "field_heights_mm": m.field_heights_mm.tolist(),
@@ -355,7 +368,7 @@ class FastRenderer:
         ph = panel.height_mm / hd
         h_src, factor = self._src_coords[band]
         if self.settings.antialias:
-            foot_px = min(pw, ph) * self.axial_magnification / self.film.pitch_mm
+            foot_px = min(pw, ph) * self.axial_magnification / self.grid.pitch_mm
             if foot_px < 1.0:
                 rad = ndimage.gaussian_filter(rad, sigma=max(0.0, (1.0 / foot_px - 1.0) / 2.0), mode="nearest")
         x_mm = h_src * np.cos(self._phi) - panel.center_x_mm
@@ -368,12 +381,24 @@ class FastRenderer:
         val = np.where(inside, val, background_radiance)
         return val * factor
 
+    def footprint(self, panel: PanelGeometry, band: int = 0) -> np.ndarray:
+        """Fraction ``(H, W)`` of each film pixel whose inverse-distorted point lies on the image area."""
+        self.prepare(panel)
+        h_src, _ = self._src_coords[band]
+        x = h_src * np.cos(self._phi) - panel.center_x_mm
+        y = h_src * np.sin(self._phi) - panel.center_y_mm
+        inside = ((np.abs(x) <= panel.width_mm / 2) & (np.abs(y) <= panel.height_mm / 2)).astype(float)
+        H, W, ss, pad = self.film.height_px, self.film.width_px, self.settings.supersample, self.pad_px
+        inside = inside[pad:pad + H * ss, pad:pad + W * ss]
+        return inside.reshape(H, ss, W, ss).mean(axis=(1, 3))
+
     def render_bands(self, radiance_bands, panel: PanelGeometry, *, background_radiance=0.0,
-                     workers: int | None = None) -> tuple[np.ndarray, dict]:
+                     workers: int | None = -1) -> tuple[np.ndarray, dict]:
         """Film irradiance ``(B, H, W)`` W·m⁻²·nm⁻¹ from display radiance ``(B, h, w)`` W·sr⁻¹·m⁻²·nm⁻¹.
 
         ``background_radiance``: scalar or (B,) radiance outside the image area (panel black level).
-        Returns the irradiance and an info dict (timings, negative-energy fraction).
+        Returns the irradiance and an info dict (timings, negative-energy fraction). ``workers``: FFT
+        threads (scipy.fft; -1: all cores, as the traced path's LLVM back end uses them).
         """
         t0 = time.perf_counter()
         self.prepare(panel)
@@ -382,14 +407,17 @@ class FastRenderer:
         if bands.ndim != 3 or bands.shape[0] != nb:
             raise ValueError(f"radiance_bands: expected shape ({nb}, h, w), got {bands.shape}")
         bg = np.broadcast_to(np.asarray(background_radiance, dtype=np.float64), (nb,))
-        out = np.zeros((nb, self.film.height_px, self.film.width_px), dtype=np.float64)
+        H, W = self.film.height_px, self.film.width_px
+        ss = self.settings.supersample
+        out = np.zeros((nb, H, W), dtype=np.float64)
         neg = 0.0
         tot = 0.0
         pad = self.pad_px
         for b in range(nb):
             src = self.source(b, bands[b], panel, background_radiance=float(bg[b]))
-            img = self.operators[b].apply(src, workers=workers)[pad:pad + self.film.height_px,
-                                                                pad:pad + self.film.width_px]
+            img = self.operators[b].apply(src, workers=workers)[pad:pad + H * ss, pad:pad + W * ss]
+            if ss > 1:
+                img = img.reshape(H, ss, W, ss).mean(axis=(1, 3))     # sub-pixels -> film pixel (box)
             neg += float(-img[img < 0].sum())
             tot += float(np.abs(img).sum())
             out[b] = np.maximum(img, 0.0)

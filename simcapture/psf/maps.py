@@ -288,8 +288,10 @@ class PSFMap:
         p = pixel_pitch_um * 1e-3
         w = self.weight[band, fld].astype(np.float64)
         u = self.radial_mm[band, fld].astype(np.float64)
-        if center == "centroid":
-            u = u - np.sum(w * u) / np.sum(w)   # tangential centroid is 0 by mirror symmetry
+        if center == "centroid" and self.field_heights_mm[fld] > 0:
+            # tangential centroid is 0 by mirror symmetry; on axis the centroid is the axis itself by
+            # rotational symmetry (a sample mean over a wide, sparse tail would only add noise)
+            u = u - np.sum(w * u) / np.sum(w)
         d = np.hypot(u, self.tangential_mm[band, fld].astype(np.float64)) / p
         order = np.argsort(d)
         cw = np.cumsum(w[order])

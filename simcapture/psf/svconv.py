@@ -178,6 +178,7 @@ class LowRankSVPSF:
     rel_residual: float
     n_nodes: int
     info: dict = field(default_factory=dict)
+    _otf_cache: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def rank(self) -> int:
@@ -206,13 +207,27 @@ class LowRankSVPSF:
         r = self.half_px
         fh = sfft.next_fast_len(h + 2 * r, real=True)
         fw = sfft.next_fast_len(w + 2 * r, real=True)
+        otf = self._otf(fh, fw, workers)
         acc = None
         for k in range(self.rank):
             a = sfft.rfft2(self.coeff_maps[k] * src, s=(fh, fw), workers=workers)
-            b = sfft.rfft2(self.eigen_psfs[k], s=(fh, fw), workers=workers)
+            b = otf[k] if otf is not None else sfft.rfft2(self.eigen_psfs[k], s=(fh, fw), workers=workers)
             acc = a * b if acc is None else acc + a * b
         full = sfft.irfft2(acc, s=(fh, fw), workers=workers)
         return full[r:r + h, r:r + w]
+
+    #: eigen-PSF transforms are cached when they take at most this many bytes (complex128)
+    OTF_CACHE_BYTES = 256 * 2**20
+
+    def _otf(self, fh: int, fw: int, workers):
+        """Cached transforms of the eigen-PSFs (``None`` when too large to keep)."""
+        nbytes = self.rank * fh * (fw // 2 + 1) * 16
+        if nbytes > self.OTF_CACHE_BYTES:
+            return None
+        key = (fh, fw)
+        if self._otf_cache is None or self._otf_cache[0] != key:
+            self._otf_cache = (key, sfft.rfft2(self.eigen_psfs, s=(fh, fw), axes=(-2, -1), workers=workers))
+        return self._otf_cache[1]
 
 
 def low_rank_operator(node_kernels: np.ndarray, weights: sp.csr_matrix, shape: tuple[int, int], *,

@@ -15,7 +15,7 @@ FILM = FilmGrid(40, 32, pixel_pitch_um=60.0)
 def make(thin_lens, defocus_mm=0.0, **kw):
     s = thin_lens.conjugate_mm(D) + defocus_mm
     return FastRenderer(thin_lens, sensor_z_mm=s, object_distance_mm=D, film=FILM, wavelengths_nm=[550.0],
-                        settings=FastSettings(n_rings=5, rays_per_psf=4096, **kw), tracer=thin_lens.trace), s
+                        settings=FastSettings(n_rings=5, rays_per_psf=4096, supersample=1, **kw), tracer=thin_lens.trace), s
 
 
 def panel_for(fr, s, shape):

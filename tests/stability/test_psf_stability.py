@@ -32,7 +32,7 @@ class TailLens(ThinLens):
 def _fast(lens, film, **kw):
     s = lens.conjugate_mm(D)
     return FastRenderer(lens, sensor_z_mm=s, object_distance_mm=D, film=film, wavelengths_nm=[550.0],
-                        settings=FastSettings(n_rings=4, rays_per_psf=4096, **kw), tracer=lens.trace)
+                        settings=FastSettings(n_rings=4, rays_per_psf=4096, supersample=1, **kw), tracer=lens.trace)
 
 
 def test_tail_dominated_psf_keeps_its_tail_and_conserves_energy():
@@ -64,7 +64,7 @@ def test_pinhole_psf_is_a_delta_and_the_fast_path_is_exact():
     lens = get_lens("pinhole", diameter_mm=0.01, focal_length_mm=44.0)
     film = FilmGrid(32, 24, pixel_pitch_um=50.0)
     fr = FastRenderer(lens, sensor_z_mm=44.0, object_distance_mm=D, film=film, wavelengths_nm=[550.0],
-                      settings=FastSettings(n_rings=3, rays_per_psf=1024),
+                      settings=FastSettings(n_rings=3, rays_per_psf=1024, supersample=1),
                       panel=PanelGeometry(32 * 0.05 * D / 44.0, 24 * 0.05 * D / 44.0))
     m = fr.psf_map
     assert np.all(m.encircled_energy(0, f, 0.2, pixel_pitch_um=50.0) == pytest.approx(1.0) for f in range(3))
