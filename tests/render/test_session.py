@@ -359,3 +359,18 @@ def test_display_roll_turns_the_image_counterclockwise(mono_variant, tmp_path):
     assert xs.mean() < lit_x.mean() and ys.mean() > lit_y.mean()
     # the rotated panel is taller than wide on the film
     assert np.ptp(lit_y) > np.ptp(lit_x)
+
+
+def test_gt_distortion_modes(mono_variant):
+    """gt=lens fits the thin plate's PSF-peak mapping (small residual); gt=none keeps only its paraxial
+    scale. The off-axis scene maps the field out to the film corner (the plate distorts there by ~0.5 %,
+    i.e. ~100 um at the corner)."""
+    from simcapture.render.scene import plan_scene
+
+    lens_gt = plan_scene(resolve_params("scenes/lcd_offaxis.xml", {"gt": "lens"})).gt
+    none_gt = plan_scene(resolve_params("scenes/lcd_offaxis.xml", {"gt": "none"})).gt
+    assert none_gt["k1"] == none_gt["k2"] == none_gt["k3"] == 0.0
+    assert lens_gt["g0"] == pytest.approx(none_gt["g0"], rel=0.01)
+    assert abs(lens_gt["distortion_at_edge_percent"]) > 0.2  # the modes really differ
+    assert lens_gt["fit_max_error_um"] < 30.0  # < 1/2 of a 59.7 um preview pixel
+    assert none_gt["fit_max_error_um"] > 2 * lens_gt["fit_max_error_um"]  # 'none' is off by the distortion
