@@ -45,12 +45,9 @@ def _session(method: str):
         except ImportError as exc:
             raise RuntimeError(f"render.method {method!r} needs simcapture.render.CaptureSession, which cannot be "
                                f"imported here ({exc}); use method 'analytic' or install the render stage") from None
-        session = CaptureSession(scene, defines=dict(defines), method=method)
-        if method == "fast" and hasattr(session, "_fast_renderer"):
-            # The PSF map (minutes) is otherwise built inside the first capture; build it here so it
-            # counts as session load, which the worker keeps, and not as the first sample's render.
-            session._fast_renderer()
-        return _SessionAdapter(session)
+        # method "fast": CaptureSession builds its PSF map inside the first capture (a minute or more),
+        # so a worker's first fast sample carries that cost in its render time; later ones reuse it.
+        return _SessionAdapter(CaptureSession(scene, defines=dict(defines), method=method))
     return make
 
 
