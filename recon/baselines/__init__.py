@@ -2,7 +2,7 @@
 tile or per radial ring (:mod:`recon.baselines.rings`).
 
 Ring variants: each ring's polar patch is deconvolved with the ring's mid-radius PSF transposed
-(radial axis along the rows, see :mod:`recon.psfmap`); the disc with the on-axis PSF.
+(radial axis along the rows, see :mod:`recon.psfmap`); the disc with the PSF at half its radius.
 """
 
 from __future__ import annotations
@@ -22,9 +22,10 @@ __all__ = ["psf2otf", "wiener_deconvolve", "WienerDeconvolution", "wiener_psf_ma
 
 
 def ring_psfs(psf_map: PSFMap, layout: RingLayout) -> list[np.ndarray]:
-    """PSF per region: [on-axis PSF for the disc, mid-radius PSF transposed for each polar ring]."""
+    """PSF per region: [the disc's PSF at half its radius, the mid-radius PSF transposed for each
+    polar ring] (each region's PSF at the middle of its radial span)."""
     e = layout.edges_px
-    out = [psf_map.psf_at(0.0)]
+    out = [psf_map.psf_at(0.5 * e[0])]
     for k in range(1, layout.n_rings + 1):
         out.append(np.ascontiguousarray(np.swapaxes(psf_map.psf_at(0.5 * (e[k - 1] + e[k])), -1, -2)))
     return out

@@ -37,6 +37,7 @@ def evaluated(odd_set, tmp_path_factory):
     return res, out
 
 
+@pytest.mark.filterwarnings("ignore:divide by zero")  # PSNR of identical images is inf
 def test_metrics_conventions():
     rng = np.random.default_rng(0)
     gt = rng.random((32, 32, 3))
