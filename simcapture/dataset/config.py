@@ -28,7 +28,7 @@ Example (``configs/dataset/tiny.toml`` is a complete one)::
 
     [variations]                # each sample draws its own values from an RNG keyed by (job.seed, sample id)
     shift_mm = 2.0              # display translation, uniform in [-shift_mm, shift_mm] along x and y
-    rotation_deg = 0.0          # display roll about the optical axis, uniform in [-r, r] (analytic only)
+    rotation_deg = 0.0          # display roll about the optical axis, uniform in [-r, r]
     yaw_deg = 0.5               # display rotation about +y, uniform in [-r, r]
     distance_mm = 0.0           # object distance change, uniform in [-d, d]
     exposure_stops = 0.5        # exposure_s * 2**u, u uniform in [-stops, stops]

@@ -34,7 +34,7 @@ from pathlib import Path
 from simcapture import io
 
 from .config import ConfigError, DatasetConfig, content_dict, content_sha256, load_config
-from .executors import WorkerCrashed, run_tasks
+from .executors import WorkerCrashed, default_workers, run_tasks
 from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, latest_records, read_manifest
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
@@ -337,7 +337,6 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
     if limit is not None:
         todo = todo[:max(0, limit)]
     by_id = {s.sample_id: s for s in todo}
-    from .executors import default_workers
     summary.workers = workers or (default_workers() if executor == "pool" else 0)   # 0: one Ray actor per cluster CPU
 
     from tqdm import tqdm

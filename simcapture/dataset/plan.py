@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, DatasetConfig
+from .config import DatasetConfig
 from .sources import SourceFile
 
 __all__ = ["SPLITS", "SampleSpec", "assign_splits", "sample_rng", "draw_variations", "session_call", "plan_samples"]
@@ -109,12 +109,10 @@ def draw_variations(cfg: DatasetConfig, sample_id: str) -> tuple[dict, dict, int
     return overrides, crop, seed
 
 
-#: Pose variations -> the render stage's scene parameters (simcapture.render.params), which need
-#: a new CaptureSession: for ``trace``/``fast`` they are session defines, not per-capture overrides.
-_POSE_DEFINES = {"display_shift_mm": ("display_x", "display_y"), "display_yaw_deg": "display_yaw",
-                 "display_distance_offset_mm": "display_distance"}
 #: What CaptureSession.capture accepts per sample without reloading (render.session.PER_CAPTURE_OVERRIDES).
 _SESSION_OVERRIDES = ("exposure_s", "iso")
+#: Display pose (scene parameters of simcapture.render.params): absolute values, need a new session.
+_POSE_PARAMS = ("display_x", "display_y", "display_roll", "display_yaw", "display_distance")
 
 
 def _scene_base(scene: str, defines: dict[str, str]) -> dict[str, float]:
@@ -122,7 +120,7 @@ def _scene_base(scene: str, defines: dict[str, str]) -> dict[str, float]:
 
     vals = dict(read_defaults(scene))
     vals.update(defines)
-    return {k: float(vals.get(k, 0.0)) for k in ("display_x", "display_y", "display_yaw", "display_distance")}
+    return {k: float(vals.get(k, 0.0)) for k in _POSE_PARAMS}
 
 
 def session_call(method: str, scene: str, defines: dict[str, str], variation: dict,
@@ -130,20 +128,19 @@ def session_call(method: str, scene: str, defines: dict[str, str], variation: di
     """Split one sample's drawn variation into ``(session defines, capture overrides)`` for ``method``.
 
     ``analytic`` takes the whole variation per capture. ``trace``/``fast`` take exposure and ISO per
-    capture; the display pose becomes scene parameters (absolute, from the scene's defaults plus the
-    drawn offsets) and so a session of its own whenever a pose variation is non-zero. Roll about the
-    optical axis and switching sensor noise off have no render-stage parameter: refused.
+    capture; the display pose becomes scene parameters (``display_x``, ``display_y``,
+    ``display_roll``, ``display_yaw``, ``display_distance``: the scene's values plus the drawn
+    offsets), and ``sensor.noise = false`` the parameter ``noise = none``. Those need a session of
+    their own: with a non-zero pose variation every sample loads its own scene.
     """
     if method == "analytic":
         return dict(defines), dict(variation)
-    if variation.get("display_rotation_deg"):
-        raise ConfigError("variations.rotation_deg: the trace/fast renderers have no display roll about the optical "
-                          "axis; set it to 0 (use yaw_deg) or use render.method = 'analytic'")
-    if not variation.get("noise", True):
-        raise ConfigError("sensor.noise = false: the trace/fast renderers always simulate sensor noise")
     out = dict(defines)
+    if not variation.get("noise", True):
+        out["noise"] = "none"
     dx, dy = variation.get("display_shift_mm", (0.0, 0.0))
-    pose = {"display_x": dx, "display_y": dy, "display_yaw": variation.get("display_yaw_deg", 0.0),
+    pose = {"display_x": dx, "display_y": dy, "display_roll": variation.get("display_rotation_deg", 0.0),
+            "display_yaw": variation.get("display_yaw_deg", 0.0),
             "display_distance": variation.get("display_distance_offset_mm", 0.0)}
     if any(pose.values()):
         base = base if base is not None else _scene_base(scene, defines)
@@ -168,7 +165,8 @@ def plan_samples(cfg: DatasetConfig, sources: list[SourceFile], scene_hashes: di
             if r.bands:
                 lens_defines["bands"] = r.bands
             base = None
-            if r.method != "analytic" and any((cfg.variations.shift_mm, cfg.variations.yaw_deg, cfg.variations.distance_mm)):
+            v = cfg.variations
+            if r.method != "analytic" and any((v.shift_mm, v.rotation_deg, v.yaw_deg, v.distance_mm)):
                 base = _scene_base(scene, lens_defines)
             for src in sources:
                 for rep in range(cfg.job.repeats):

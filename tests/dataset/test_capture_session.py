@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from simcapture.dataset import comparable_record, generate, latest_records, read
 from .conftest import write_config
 
 pytest.importorskip("mitsuba")
+REPO = Path(__file__).resolve().parents[2]
 TRACE = dict(method="trace", lens="peng2019_3mm_folded", width=32, height=24, spp=4,
              extra_defines={"gt_spp": "4", "batches": "2"}, variations=False)
 
@@ -80,9 +83,24 @@ def test_bad_render_define_stops_the_job_without_failing_samples(tmp_path, image
     assert summary.pending == 4
 
 
-def test_roll_variation_is_refused_for_trace(tmp_path, image_dir):
-    from simcapture.dataset import ConfigError
+def test_pose_and_noise_reach_the_session_as_scene_parameters(tmp_path, image_dir):
+    """For trace, the drawn pose offsets become absolute scene parameters (scene value + offset)."""
+    from simcapture.dataset.config import load_config
+    from simcapture.dataset.job import resolve_config
+    from simcapture.dataset.plan import plan_samples
+    from simcapture.dataset.sources import discover_sources
+    from simcapture.render.params import read_defaults
 
-    cfg = write_config(tmp_path / "c.toml", sources=[str(image_dir)], out=str(tmp_path / "o"), **dict(TRACE, variations=True))
-    with pytest.raises(ConfigError, match="variations.rotation_deg: the trace/fast renderers have no display roll"):
-        generate(cfg, workers=1, progress=False)
+    cfg = resolve_config(load_config(write_config(tmp_path / "c.toml", sources=[str(image_dir)], out="o",
+                                                  **dict(TRACE, variations=True))), base=REPO)
+    cfg = dataclasses.replace(cfg, sensor=dataclasses.replace(cfg.sensor, noise=False))
+    specs = plan_samples(cfg, discover_sources(cfg.sources.images))
+    scene = read_defaults(REPO / "scenes" / "lcd.xml")
+    for s in specs:
+        d, v = s.params["defines"], s.params["variation"]
+        assert float(d["display_x"]) == pytest.approx(float(scene.get("display_x", 0)) + v["display_shift_mm"][0])
+        assert float(d["display_distance"]) == pytest.approx(float(scene["display_distance"]) + v["display_distance_offset_mm"])
+        assert float(d["display_roll"]) == pytest.approx(v["display_rotation_deg"])
+        assert d["noise"] == "none"
+        assert set(s.params["overrides"]) == {"exposure_s", "iso"}
+    assert len({s.session_key for s in specs}) == len(specs)          # one session per posed sample
