@@ -153,6 +153,10 @@ def reproduce(out: str | Path, sample_id: str, dest: str | Path | None = None) -
         if name.endswith(".json"):
             continue
         cmp[name] = "missing" if name not in new else ("same" if new[name]["sha256"] == f["sha256"] else "differs")
+    scene = Path(rec["params"]["scene"])
+    scene_sha = hashlib.sha256(scene.read_bytes()).hexdigest() if scene.is_file() else None
     result = {"sample_id": sample_id, "dest": str(final), "identical": all(v == "same" for v in cmp.values()),
-              "files": cmp, "crop_px_matches": res["crop_px"] == rec["params"]["crop"].get("px")}
+              "files": cmp, "crop_px_matches": res["crop_px"] == rec["params"]["crop"].get("px"),
+              # a scene file edited since the record was made explains a difference
+              "scene_changed": rec["params"].get("scene_sha256") not in (None, scene_sha)}
     return result

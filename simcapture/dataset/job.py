@@ -164,8 +164,9 @@ def prepare_output(cfg: DatasetConfig, out: Path, config_text: str | None, specs
             raise JobError(f"{out} was generated with a different configuration (differs in: {', '.join(diff) or '?'}); "
                            "use a new output folder, or rerun with the original config (a copy is OUT/config.toml)")
         if old.get("plan_sha256") != info["plan_sha256"]:
-            raise JobError(f"{out}: the source images changed since the dataset was started ({old.get('samples')} "
-                           f"samples planned then, {len(specs)} now, or changed files); use a new output folder")
+            raise JobError(f"{out}: the source images or scene files changed since the dataset was started "
+                           f"({old.get('samples')} samples planned then, {len(specs)} now, or changed files); "
+                           "use a new output folder")
         return old
     try:
         if config_text is not None:

@@ -231,3 +231,20 @@ def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir, work
     assert verify(out).ok and read_manifest(out / "manifest.jsonl")[1] == []     # every line a whole record
     generate(ref_cfg, workers=2, progress=False)
     assert _comparable(out) == _comparable(tmp_path / "ref")
+
+
+def test_changed_scene_or_sources_are_refused(tmp_path, image_dir):
+    import shutil
+
+    scene = tmp_path / "scene.xml"
+    scene.write_text("<scene version='3.0.0'/>")
+    out = tmp_path / "out"
+    cfg = write_config(tmp_path / "c.toml", sources=[str(image_dir)], out=str(out), scenes=[str(scene)])
+    generate(cfg, workers=1, progress=False, limit=1)
+    scene.write_text("<scene version='3.0.0'><!-- edited --></scene>")
+    with pytest.raises(JobError, match="source images or scene files changed"):
+        generate(cfg, workers=1, progress=False)
+    scene.write_text("<scene version='3.0.0'/>")
+    shutil.copy(image_dir / "coffee.png", image_dir / "coffee2.png")     # a new source shifts the plan
+    with pytest.raises(JobError, match="4 samples planned then, 5 now"):
+        generate(cfg, workers=1, progress=False)
