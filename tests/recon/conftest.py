@@ -7,7 +7,16 @@ import warnings
 import pytest
 import torch
 
-torch.set_num_threads(int(os.environ.get("RECON_TEST_THREADS", "1")))
+
+
+@pytest.fixture(autouse=True)
+def _torch_threads():
+    """1 torch thread in the recon tests (many small tensor ops: a second thread mostly spin-waits on a
+    busy 2-core machine); RECON_TEST_THREADS overrides. Restored afterwards for other packages' tests."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(os.environ.get("RECON_TEST_THREADS", "1")))
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="session")
