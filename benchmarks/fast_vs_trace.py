@@ -1,6 +1,6 @@
 """Benchmark: fast PSF path vs full trace on three scikit-image images, 3 mm folded lens, one run.
 
-Run: ``python benchmarks/fast_vs_trace.py`` (about 15 min on 2 cores); writes
+Run: ``python benchmarks/fast_vs_trace.py`` (about 20 min on 2 idle cores); writes
 ``benchmarks/results/fast_vs_trace.json``.
 
 For each image (``skimage:astronaut``, ``skimage:coffee``, ``skimage:chelsea``) on the default scene
@@ -41,7 +41,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--scene", default="scenes/lcd.xml")
     ap.add_argument("--resolution", default="180x120")
     ap.add_argument("--bands", default="400:700:4")
-    ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--ref-spp", type=int, default=512)
     ap.add_argument("--trace-spp", default="16,64,256")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fast_vs_trace.json"))
     args = ap.parse_args(argv)
@@ -54,7 +54,7 @@ def main(argv=None) -> dict:
     print(f"scene {args.scene} {defines}: {sess.variant}, sensor_z {sess.plan.sensor_z_mm:.3f} mm, "
           f"pitch {sess.params.pixel_pitch_um:.1f} um, bands {sess.bands.center_nm.tolist()} nm")
     print(f"fast set-up (one-off): {t_setup:.1f} s; ranks {fr.info['ranks']}, kernel half-width {fr.half_px} px, "
-          f"captured PSF energy >= {fr.info['captured_energy_min']:.4f}, tracer {fr.info['tracer']}")
+          f"captured PSF energy >= {fr.info['captured_energy_min']:.4f}, tracer {fr.info['tracer']}", flush=True)
     spps = [int(s) for s in args.trace_spp.split(",") if s]
     out = {"defines": defines, "ref_spp": args.ref_spp, "fast_setup_s": t_setup, "fast_info": {
         k: v for k, v in fr.info.items() if k != "settings"}, "fast_settings": fr.info["settings"], "images": {}}
@@ -99,7 +99,8 @@ def main(argv=None) -> dict:
               f"outer {100 * rec['fast']['outer']:.2f} %)")
         print(f"  trace error fit {c:.3f}/sqrt(spp) (measured slope {slope:.2f}); it reaches {100 * e_fast:.2f} % at "
               f"{spp_needed:.0f} spp = {t_needed:.1f} s -> {t_needed / t_fast:.0f}x the fast path per image, "
-              f"{t_needed / amort:.0f}x with the set-up amortised over {len(IMAGES)} images")
+              f"{t_needed / amort:.0f}x with the set-up amortised over {len(IMAGES)} images", flush=True)
+        write_json(args.out, {**out, "partial": True})          # keep what is measured so far
     errs = [r["fast"]["rel_rmse"] for r in out["images"].values()]
     sp = [r["speedup_per_image"] for r in out["images"].values()]
     sp2 = [r["speedup_incl_setup"] for r in out["images"].values()]

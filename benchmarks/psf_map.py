@@ -4,11 +4,13 @@ Run: ``python benchmarks/psf_map.py [--rays-per-psf 65536]``; writes ``benchmark
 
 1. The map the fast path uses: ``peng2019_3mm_folded`` (deep Fresnel, 23.5 mm), focused by peak energy,
    display at 1200 mm, 9 display heights from the axis to the 26.5° half-diagonal field, 8 bands of
-   37.5 nm from 400 to 700 nm (centre wavelengths). Timed, with rays traced per second.
+   37.5 nm from 400 to 700 nm (centre wavelengths). Timed with the Mitsuba mesh tracer (what the fast
+   path uses) and the exact numpy tracer, with rays traced per second.
 2. Side by side, in the same run, the same geometric PSFs with optiland 0.6.3 and with
    simcapture: optiland has no folded (Fresnel) surface, so both trace the *unfolded* prescription
    ``peng2019_3mm`` (20 mm clear aperture, stop plane at the first vertex, the same PMMA index per band
-   handed to optiland as an ideal material). Same fields, bands and rays per PSF; optiland's numba
+   handed to optiland as an ideal material; simcapture with both of its tracers). Same fields, bands
+   and rays per PSF; optiland's numba
    kernels are compiled before timing (the compile time is reported separately). Agreement is
    shown as centroid image height, RMS spot radius and the L1 distance of the two PSF rasters.
 """
@@ -16,6 +18,7 @@ Run: ``python benchmarks/psf_map.py [--rays-per-psf 65536]``; writes ``benchmark
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import math
 import time
 import warnings
@@ -98,20 +101,32 @@ def main(argv=None) -> dict:
     out = {"rays_per_psf": args.rays_per_psf, "fields_mm": heights.tolist(), "wavelengths_nm": WAVELENGTHS_NM.tolist(),
            "object_distance_mm": D_MM, "pixel_pitch_um": PITCH_UM}
 
-    # 1. the folded lens' map (what the fast path uses)
+    # 1. the folded lens' map (what the fast path uses): Mitsuba mesh tracer, and the exact numpy tracer
+    from simcapture.psf.mitsuba_trace import MitsubaMeshTracer
+
     folded = get_lens("peng2019_3mm_folded")
     z_f = best_focus(folded, D_MM, criterion="peak").sensor_z_mm
     t0 = time.perf_counter()
-    mf = compute_psf_map(folded, sensor_z_mm=z_f, object_distance_mm=D_MM, field_heights_mm=heights[1:],
-                         wavelengths_nm=WAVELENGTHS_NM, rays_per_psf=args.rays_per_psf)
-    t_folded = time.perf_counter() - t0
-    out["folded"] = {"lens": folded.name, "sensor_z_mm": z_f, "time_s": t_folded,
-                     "trace_time_s": mf.info["trace_time_s"], "rays_traced": mf.info["rays_traced"],
-                     "rays_per_s": mf.info["rays_traced"] / t_folded,
-                     "ee_1px_3px_on_axis_550nm": mf.encircled_energy(4, 0, [1.0, 3.0], pixel_pitch_um=PITCH_UM).tolist(),
-                     "tir_fraction_max": float((mf.n_tir / mf.n_traced).max())}
-    print(f"[folded] {folded.name}: 9 fields x 8 bands x {mf.info['rays_per_psf']} rays: {t_folded:.2f} s "
-          f"({mf.info['rays_traced'] / t_folded / 1e6:.2f} M rays/s incl. binning)")
+    mesh_tracer = MitsubaMeshTracer(folded, exit_aperture_z_mm=folded.last_vertex_z_mm, exit_aperture_diameter_mm=23.5)
+    t_build = time.perf_counter() - t0
+    out["folded"] = {"lens": folded.name, "sensor_z_mm": z_f, "mesh_build_s": t_build, "mesh": mesh_tracer.mesh_info}
+    for label, kw in (("mesh", {"tracer": mesh_tracer}), ("numpy", {})):
+        t0 = time.perf_counter()
+        mf = compute_psf_map(folded, sensor_z_mm=z_f, object_distance_mm=D_MM, field_heights_mm=heights[1:],
+                             wavelengths_nm=WAVELENGTHS_NM, rays_per_psf=args.rays_per_psf, **kw)
+        t_folded = time.perf_counter() - t0
+        out["folded"][label] = {"time_s": t_folded, "trace_time_s": mf.info["trace_time_s"],
+                                "rays_traced": mf.info["rays_traced"], "rays_per_s": mf.info["rays_traced"] / t_folded,
+                                "throughput_on_axis_sr": mf.throughput_sr[:, 0].tolist(),
+                                "ee_1px_3px_on_axis_mid_band": mf.encircled_energy(4, 0, [1.0, 3.0],
+                                                                                    pixel_pitch_um=PITCH_UM).tolist(),
+                                "tir_fraction_max": float((mf.n_tir / mf.n_traced).max())}
+        print(f"[folded, {label} tracer] {folded.name}: 9 fields x 8 bands x {mf.info['rays_per_psf']} rays: "
+              f"{t_folded:.2f} s ({mf.info['rays_traced'] / t_folded / 1e6:.2f} M rays/s incl. binning)")
+    r = out["folded"]
+    print(f"  mesh vs numpy on the folded lens: {r['numpy']['time_s'] / r['mesh']['time_s']:.2f}x faster; on-axis "
+          f"throughput ratio mesh/numpy {r['mesh']['throughput_on_axis_sr'][4] / r['numpy']['throughput_on_axis_sr'][4]:.4f} "
+          f"(the mesh follows light through risers and valleys non-sequentially)")
 
     # 2. same problem, unfolded prescription: simcapture vs optiland
     lens = get_lens("peng2019_3mm")
@@ -134,6 +149,11 @@ def main(argv=None) -> dict:
         hits, t_ol_trace, n_ol = optiland_map(lens, z, heights, n_side)
         t_ol = time.perf_counter() - t0
     n_ours = ms.info["rays_traced"]
+    mesh_u = MitsubaMeshTracer(lens, exit_aperture_z_mm=lens.last_vertex_z_mm, exit_aperture_diameter_mm=20.0)
+    t0 = time.perf_counter()
+    mm = compute_psf_map(lens, sensor_z_mm=z, object_distance_mm=D_MM, field_heights_mm=heights[1:],
+                         wavelengths_nm=WAVELENGTHS_NM, rays_per_psf=args.rays_per_psf, tracer=mesh_u)
+    t_mesh = time.perf_counter() - t0
     ours_in_stop = int(ms.n_alive.sum())
     agree = []
     half = 64
@@ -154,15 +174,20 @@ def main(argv=None) -> dict:
         "lens": lens.name, "sensor_z_mm": z, "n_side_optiland": n_side,
         "simcapture": {"time_s": t_ours, "trace_time_s": ms.info["trace_time_s"], "rays_traced": n_ours,
                        "rays_in_stop": ours_in_stop, "rays_per_s": n_ours / t_ours},
-        "optiland": {"version": __import__("optiland").__version__, "time_s": t_ol, "trace_time_s": t_ol_trace,
+        "optiland": {"version": importlib.metadata.version("optiland"), "time_s": t_ol, "trace_time_s": t_ol_trace,
                      "rays_traced": n_ol, "rays_per_s": n_ol / t_ol, "numba_compile_s": t_compile},
+        "simcapture_mesh": {"time_s": t_mesh, "rays_traced": mm.info["rays_traced"],
+                            "rays_per_s": mm.info["rays_traced"] / t_mesh},
         "time_ratio_optiland_over_simcapture": t_ol / t_ours,
+        "time_ratio_optiland_over_simcapture_mesh": t_ol / t_mesh,
         "agreement_550nm_band": agree,
     }
     print(f"[same problem] {lens.name} (unfolded, optiland can't fold): simcapture {t_ours:.2f} s "
           f"({n_ours / t_ours / 1e6:.2f} M rays/s, {ours_in_stop} rays through the stop), optiland {t_ol:.2f} s "
           f"({n_ol / t_ol / 1e6:.2f} M rays/s, {n_ol} rays; +{t_compile:.1f} s numba compile)")
-    print(f"  time ratio optiland / simcapture = {t_ol / t_ours:.2f}")
+    print(f"  simcapture mesh tracer (Mitsuba): {t_mesh:.2f} s ({mm.info['rays_traced'] / t_mesh / 1e6:.2f} M rays/s)")
+    print(f"  time ratio optiland / simcapture numpy = {t_ol / t_ours:.2f}; optiland / simcapture mesh = {t_ol / t_mesh:.2f} "
+          f"(> 1: simcapture faster)")
     print("  field_mm  h_ours  h_optiland  rms_ours_um  rms_optiland_um  PSF L1")
     for a in agree:
         print(f"  {a['field_mm']:7.1f} {a['image_height_mm_ours']:7.3f} {a['image_height_mm_optiland']:10.3f} "

@@ -128,6 +128,8 @@ class FastSettings:
         :class:`~simcapture.psf.svconv.SplitSVPSF`).
     tail_factor : odd binning factor of the tail grid (1: no split).
     tail_max_rank : cap on the tail's eigen-PSFs (None: ``max_rank``).
+    tail_max_half : largest tail-kernel half-width in coarse pixels: the tail's binning factor grows
+        (``ceil(half / tail_max_half)``) for very wide tails, bounding memory and set-up time.
     supersample : work on the film grid subdivided ``n x n`` and box-average at the end: the display
         is sampled ``n²`` times per film pixel (as the trace's pixel integral does) and the pixel
         tent of the kernels shrinks to ``1/n`` px; costs ``n²`` in the core convolution.
@@ -149,6 +151,7 @@ class FastSettings:
     tail_factor: int = 3
     tail_max_rank: int | None = 24
     supersample: int = 2
+    tail_max_half: int = 80
 
     def __post_init__(self):
         if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
@@ -297,6 +300,9 @@ class FastRenderer:
             pad = min(pad, half)
         self.psf_map: PSFMap = m
         t_map = time.perf_counter() - t0
+        # keep the coarse tail kernels at most ~2 x 80 + 1 coarse pixels wide (memory, set-up time):
+        # a coarser tail grid for wider tails (it is smooth on that scale)
+        tail_factor = max(tail_factor, int(math.ceil(half / s.tail_max_half)))
         self.half_px, self.pad_px = half, pad
         self.shape_padded = (film.height_px + 2 * pad, film.width_px + 2 * pad)
         self.center_padded = ((self.shape_padded[1] - 1) / 2, (self.shape_padded[0] - 1) / 2)
@@ -344,7 +350,7 @@ class FastRenderer:
         self._phi = phi
         self._panel_key = key
         self.info.update({"psf_map_s": t_map, "prepare_s": time.perf_counter() - t0, "half_px": half,
-                          "pad_px": pad, "ranks": [op.rank for op in self.operators],
+                          "pad_px": pad, "tail_factor": tail_factor, "ranks": [op.rank for op in self.operators],
                           "core_tail_ranks": [(op.core.rank, op.tail.rank if op.tail is not None else 0)
                                               for op in self.operators],
                           "rank_residuals": [op.rel_residual for op in self.operators],
