@@ -54,3 +54,12 @@ def test_unwritable_folder_is_a_clear_error(tmp_path):
     ro.mkdir(mode=0o500)
     with pytest.raises(io.OutputError, match="not writable"):
         io.write_json(ro / "x.json", {})
+
+
+def test_written_files_get_umask_permissions_not_mkstemp_0600(tmp_path):
+    old = os.umask(0o022)
+    try:
+        io.write_json(tmp_path / "p.json", {})
+    finally:
+        os.umask(old)
+    assert (os.stat(tmp_path / "p.json").st_mode & 0o777) == 0o644
