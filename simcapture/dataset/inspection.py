@@ -17,6 +17,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from simcapture import io
 
 from .manifest import MANIFEST_NAME, latest_records, read_manifest
@@ -125,8 +127,9 @@ def status(out: str | Path) -> dict:
 def reproduce(out: str | Path, sample_id: str, dest: str | Path | None = None) -> dict:
     """Re-render ``sample_id`` from its manifest record into ``dest`` and compare checksums.
 
-    Returns ``{"sample_id", "dest", "identical": bool, "files": {name: "same" | "differs" | "missing"}}``
-    over the image files (``capture.json`` holds timings and is not compared).
+    Returns ``{"sample_id", "dest", "identical": bool, "files": {name: "same" | "differs" | "missing"},
+    "max_rel_difference": {exr name: max |a - b| / max |a|} (differing EXRs), "crop_px_matches",
+    "scene_changed"}`` over the image files (``capture.json`` holds timings and is not compared).
     """
     out = Path(out)
     records, _ = read_manifest(out / MANIFEST_NAME)
@@ -143,20 +146,26 @@ def reproduce(out: str | Path, sample_id: str, dest: str | Path | None = None) -
     if res["status"] != "done":
         raise RuntimeError(f"reproducing {sample_id!r} failed: {res['error']}")
     tmp = Path(res["tmp_dir"])
+    samples_dir = out / "samples" / sample_id
     final = dest / sample_id
     if final.exists():
         shutil.rmtree(final)
     tmp.rename(final)
     new = file_digests(final)
-    cmp = {}
+    cmp, max_rel = {}, {}
     for name, f in sorted(rec["files"].items()):
         if name.endswith(".json"):
             continue
         cmp[name] = "missing" if name not in new else ("same" if new[name]["sha256"] == f["sha256"] else "differs")
+        if cmp[name] == "differs" and name.endswith(".exr") and (samples_dir / name).is_file():
+            # how far apart: multithreaded Monte Carlo accumulation can differ in the last float bits
+            a, b = io.read_exr(samples_dir / name), io.read_exr(final / name)
+            max_rel[name] = max(float(np.abs(a[c] - b[c]).max() / max(float(np.abs(a[c]).max()), 1e-30))
+                                for c in a if c in b and a[c].shape == b[c].shape)
     scene = Path(rec["params"]["scene"])
     scene_sha = hashlib.sha256(scene.read_bytes()).hexdigest() if scene.is_file() else None
     result = {"sample_id": sample_id, "dest": str(final), "identical": all(v == "same" for v in cmp.values()),
-              "files": cmp, "crop_px_matches": res["crop_px"] == rec["params"]["crop"].get("px"),
+              "files": cmp, "max_rel_difference": max_rel, "crop_px_matches": res["crop_px"] == rec["params"]["crop"].get("px"),
               # a scene file edited since the record was made explains a difference
               "scene_changed": rec["params"].get("scene_sha256") not in (None, scene_sha)}
     return result

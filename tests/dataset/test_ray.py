@@ -7,7 +7,7 @@ import pytest
 from simcapture.dataset import comparable_record, generate, latest_records, read_manifest, verify
 
 from .conftest import write_config
-from .test_capture_session import TRACE, _diff
+from .test_capture_session import TRACE, assert_same_trace_dataset
 
 ray = pytest.importorskip("ray")
 
@@ -38,11 +38,9 @@ def test_pool_and_ray_give_identical_manifests(tmp_path, bad_image_dir, local_ra
 
 
 def test_ray_trace_matches_serial(tmp_path, image_dir, local_ray):
-    """The real simulator on two Ray actors (one session each) reproduces the serial run bit for bit."""
+    """The real simulator on two Ray actors (one session each) reproduces the serial run (see TRACE_RTOL)."""
     cfg = write_config(tmp_path / "c.toml", sources=[str(image_dir)], out=str(tmp_path / "serial"), **TRACE)
     serial = generate(cfg, workers=1, progress=False)
     on_ray = generate(cfg, out=tmp_path / "ray", workers=2, executor="ray", progress=False)
     assert serial.done == on_ray.done == 4
-    a = {r["sample_id"]: r for r in _comparable(tmp_path / "serial")}
-    b = {r["sample_id"]: r for r in _comparable(tmp_path / "ray")}
-    assert a == b, _diff(a, b, tmp_path / "serial", tmp_path / "ray")
+    assert_same_trace_dataset(tmp_path / "serial", tmp_path / "ray")
