@@ -335,6 +335,7 @@ class FastRenderer:
                 self.captured_energy[b, f] = float(core[j].sum() + (tail[j].sum() if tail is not None else 0.0))
             op = split_operator(core, tail, nodes, self.shape_padded, self.center_padded, factor=tail_factor,
                                 rel_tol=s.rank_tol, max_rank=s.max_rank, tail_max_rank=s.tail_max_rank)
+            op.warm(workers=-1)         # eigen-PSF transforms: part of the one-off set-up
             op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1,
                            core_rank=op.core.rank, tail_rank=op.tail.rank if op.tail is not None else 0)
             self.operators.append(op)

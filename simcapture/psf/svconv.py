@@ -192,6 +192,12 @@ class LowRankSVPSF:
     def half_px(self) -> int:
         return (self.eigen_psfs.shape[-1] - 1) // 2
 
+    def warm(self, *, workers: int | None = None) -> None:
+        """Compute (and cache, if small enough) the eigen-PSF transforms ahead of the first image."""
+        h, w = self.shape
+        r = self.half_px
+        self._otf(sfft.next_fast_len(h + 2 * r, real=True), sfft.next_fast_len(w + 2 * r, real=True), workers)
+
     def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
         """Blur ``source`` (H, W); returns the (H, W) result (energy leaving the grid is lost).
 
@@ -353,6 +359,11 @@ class SplitSVPSF:
     @property
     def info(self) -> dict:
         return self.core.info
+
+    def warm(self, *, workers: int | None = None) -> None:
+        self.core.warm(workers=workers)
+        if self.tail is not None:
+            self.tail.warm(workers=workers)
 
     def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
         out = self.core.apply(source, workers=workers)
