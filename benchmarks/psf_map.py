@@ -12,7 +12,8 @@ Run: ``python benchmarks/psf_map.py [--rays-per-psf 65536]``; writes ``benchmark
    handed to optiland as an ideal material; simcapture with both of its tracers). Same fields, bands
    and rays per PSF; optiland's numba
    kernels are compiled before timing (the compile time is reported separately). Agreement is
-   shown as centroid image height, RMS spot radius and the L1 distance of the two PSF rasters.
+   shown as centroid image height, RMS spot radius about the centroid and the L1 distance of the two
+   PSF rasters (both centred on their centroids; a raster pitch that grows with the field).
 """
 
 from __future__ import annotations
@@ -161,12 +162,15 @@ def main(argv=None) -> dict:
         b = 4
         cx, cy, rms_ol, (dx, dy, w) = psf_stats(*hits[b, f])
         wo = ms.weight[b, f].astype(float)
-        rms_ours = math.sqrt(np.sum(wo * (ms.radial_mm[b, f].astype(float) ** 2 + ms.tangential_mm[b, f].astype(float) ** 2)))
-        # PSF rasters at the camera pitch, both centred on their centroid (radial axis = -y for optiland)
+        uo = ms.radial_mm[b, f].astype(float)
+        vo = ms.tangential_mm[b, f].astype(float)
+        uo = uo - (np.sum(wo * uo) if f else 0.0)     # about the centroid, as optiland's (on axis: the axis)
+        rms_ours = math.sqrt(np.sum(wo * (uo**2 + vo**2)))
+        # PSF rasters, both centred on their centroid; optiland's field is along +y, image toward -y
         p = PITCH_UM * 1e-3 * (1 + 4 * f)           # coarser raster for the wide outer PSFs
-        k_ol = splat_bilinear(dx / p, -dy / p, w, half) if f else splat_bilinear(dx / p, dy / p, w, half)
-        k_ours = ms.kernel(b, f, pixel_pitch_um=p * 1e3, half_px=half, angle_rad=math.pi / 2, mirror=False)
-        agree.append({"field_mm": heights[f], "image_height_mm_ours": float(ms.image_heights_mm[b, f]),
+        k_ol = splat_bilinear(dx / p, -dy / p, w, half)
+        k_ours = splat_bilinear(vo / p, uo / p, wo, half)
+        agree.append({"field_mm": heights[f], "image_height_mm_ours": float(ms.info["centroid_heights_mm"][b][f]),
                       "image_height_mm_optiland": float(abs(cy)), "rms_radius_um_ours": rms_ours * 1e3,
                       "rms_radius_um_optiland": rms_ol * 1e3, "raster_pitch_um": p * 1e3,
                       "psf_l1_distance": float(np.abs(k_ol - k_ours).sum())})
