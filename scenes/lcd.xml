@@ -17,10 +17,17 @@
     solver, exit aperture from the lens, display size from the panel model). Their defaults here are
     the values for the default parameters, so that mi.load_file works on this file alone;
     simcapture.render always recomputes and passes them.
-  - The shapes `lens` and `stop` and the display texture are placeholders whose buffers
-    simcapture.render overwrites through mi.traverse: the lens with the tessellated preset
-    (analytic vertex normals), the stop with an absorbing annulus, the texture with the display's
-    per-band radiance (W sr^-1 m^-2 nm^-1), per band, without reloading.
+  - meshes/lens_buffers.ply (the shapes `lens` and `stop`) and textures/display_buffer.exr (the
+    display's radiance) are load-time buffers, not unfinished work: Mitsuba needs a file to create the
+    shapes and the bitmap, and simcapture.render replaces their contents through mi.traverse for every
+    session / capture / band: the lens with the tessellated preset (analytic vertex normals), the stop
+    with an absorbing annulus, the texture with the display's per-band radiance (W sr^-1 m^-2 nm^-1),
+    without reloading.
+  - Display orientation: the texture is flipped VERTICALLY only (Mitsuba's bitmap puts row 0 at the
+    rectangle's local -y, the bottom); it is not mirrored. Local +x is world +x, which a camera looking
+    along -z with +y up has on its right, so the image's column 0 lands on the camera's left, as a
+    viewer facing the panel sees it. The lens inverts the image on the film; the filmplane read-out
+    rotates it by 180 degrees (as a real camera does), so the capture is upright and unmirrored.
 -->
 <scene version="3.0.0">
     <!-- ================= capture parameters (-D name=value) ================= -->
@@ -44,7 +51,7 @@
     <default name="gt_spp" value="64"/>
     <default name="gt" value="lens"/>                       <!-- ground-truth geometry: lens | none -->
     <default name="bands" value="visible_30nm"/>
-    <default name="exposure" value="0.0333333"/>            <!-- s -->
+    <default name="exposure" value="1/30"/>                 <!-- s (a number or a fraction a/b) -->
     <default name="iso" value="50"/>
     <default name="seed" value="0"/>
     <default name="out" value="out/lcd"/>
@@ -57,16 +64,20 @@
     <default name="film_px_w" value="600"/>
     <default name="film_px_h" value="400"/>
     <default name="pixel_pitch_um" value="59.7"/>
-    <default name="sensor_z_mm" value="44.0"/>
+    <default name="sensor_z_mm" value="45.5576"/>
     <default name="aperture_z_mm" value="3.0"/>
     <default name="aperture_diameter_mm" value="23.5"/>
-    <default name="focal_length_mm" value="44.0"/>
-    <default name="gt_sensor_z_mm" value="45.1"/>
+    <default name="focal_length_mm" value="43.6164"/>
+    <default name="gt_sensor_z_mm" value="44.7622"/>
     <default name="gt_aperture_z_mm" value="-0.5"/>
     <default name="gt_aperture_diameter_mm" value="23.5"/>
-    <default name="gt_focal_length_mm" value="43.4"/>
-    <default name="display_half_w" value="298.9"/>
-    <default name="display_half_h" value="199.3"/>
+    <default name="gt_focal_length_mm" value="43.6164"/>
+    <default name="gt_distortion_g0" value="1.0091018"/>      <!-- GT film-point remap g0 (1 + k1 r^2 + k2 r^4 + k3 r^6), r in mm -->
+    <default name="gt_distortion_k1" value="5.42525e-05"/>    <!-- mm^-2 -->
+    <default name="gt_distortion_k2" value="-1.42897e-06"/>   <!-- mm^-4 -->
+    <default name="gt_distortion_k3" value="5.82292e-09"/>    <!-- mm^-6 -->
+    <default name="display_half_w" value="298.863"/>
+    <default name="display_half_h" value="199.242"/>
     <default name="display_z" value="-1200"/>
 
     <integrator type="$integrator">
@@ -101,6 +112,11 @@
         <float name="aperture_z" value="$gt_aperture_z_mm"/>
         <float name="aperture_diameter" value="$gt_aperture_diameter_mm"/>
         <float name="focal_length" value="$gt_focal_length_mm"/>
+        <!-- the thin-plate lens' own chief-ray (PSF-peak) mapping, fitted by simcapture.render (gt=lens) -->
+        <float name="distortion_g0" value="$gt_distortion_g0"/>
+        <float name="distortion_k1" value="$gt_distortion_k1"/>
+        <float name="distortion_k2" value="$gt_distortion_k2"/>
+        <float name="distortion_k3" value="$gt_distortion_k3"/>
         <sampler type="independent">
             <integer name="sample_count" value="$gt_spp"/>
         </sampler>
@@ -113,7 +129,9 @@
         </film>
     </sensor>
 
-    <!-- the monitor: a Lambertian area emitter; its texture is the per-band radiance -->
+    <!-- the monitor: a Lambertian area emitter; its texture is the per-band radiance. display_buffer.exr
+         (1x1) only gives the bitmap a file to load: its data is replaced per band and per capture
+         (RenderScene.set_display, flipped vertically, not mirrored: see the header) -->
     <shape type="rectangle" id="display">
         <transform name="to_world">
             <scale x="$display_half_w" y="$display_half_h"/>
@@ -126,7 +144,7 @@
         </bsdf>
         <emitter type="area">
             <texture type="bitmap" name="radiance">
-                <string name="filename" value="textures/placeholder.exr"/>
+                <string name="filename" value="textures/display_buffer.exr"/>
                 <boolean name="raw" value="true"/>
                 <string name="filter_type" value="nearest"/>
                 <string name="wrap_mode" value="clamp"/>
@@ -134,9 +152,11 @@
         </emitter>
     </shape>
 
-    <!-- the lens (dielectric mesh) and the aperture stop (absorbing annulus): placeholders -->
+    <!-- the lens (dielectric mesh) and the aperture stop (absorbing annulus). lens_buffers.ply only gives
+         Mitsuba a mesh to create: its vertex, normal and face buffers are replaced after loading
+         (simcapture.render.scene.RenderScene) by the tessellated lens preset and the stop annulus -->
     <shape type="ply" id="lens">
-        <string name="filename" value="meshes/placeholder.ply"/>
+        <string name="filename" value="meshes/lens_buffers.ply"/>
         <boolean name="face_normals" value="false"/>
         <bsdf type="dielectric">
             <float name="int_ior" value="1.4906"/>
@@ -144,7 +164,7 @@
         </bsdf>
     </shape>
     <shape type="ply" id="stop">
-        <string name="filename" value="meshes/placeholder.ply"/>
+        <string name="filename" value="meshes/lens_buffers.ply"/>
         <bsdf type="diffuse">
             <float name="reflectance" value="0"/>
         </bsdf>

@@ -28,7 +28,8 @@ batches                      independent sample batches for the Monte-Carlo erro
 gt_spp                       samples per pixel of the ground-truth render
 gt                           ground-truth geometry: ``lens`` (the lens' own distortion) or ``none``
 bands                        :func:`simcapture.spectral.get_bands` name or ``START:STOP:COUNT``
-exposure           s         exposure time (> 0)
+exposure           s         exposure time (> 0); any number parameter also takes a fraction ``a/b``
+                             (``1/30``: exactly 1/30 s, the default)
 iso                          ISO speed (> 0)
 seed                         seed of the sampler and of the sensor noise
 out                          output folder
@@ -57,11 +58,29 @@ class ParameterError(ValueError):
     """A capture parameter with a bad value; the message names it, the value and what is allowed."""
 
 
-def _float(name, v, *, positive=False, nonneg=False, finite=True):
+def _number(name, v) -> float:
+    """A number, or a fraction ``a/b`` of two numbers (``exposure=1/30``): exact to float64 rounding."""
+    if isinstance(v, str) and "/" in v:
+        parts = v.split("/")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            num, den = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise ParameterError(f"parameter {name!r} = {v!r} is not a number or a fraction a/b "
+                                 f"(e.g. 1/30)") from None
+        if not (math.isfinite(num) and math.isfinite(den)) or den == 0:
+            raise ParameterError(f"parameter {name!r} = {v!r}: a fraction a/b needs a finite a and a finite, "
+                                 f"nonzero b")
+        return num / den
     try:
-        x = float(v)
+        return float(v)
     except (TypeError, ValueError):
-        raise ParameterError(f"parameter {name!r} = {v!r} is not a number") from None
+        raise ParameterError(f"parameter {name!r} = {v!r} is not a number (or a fraction a/b)") from None
+
+
+def _float(name, v, *, positive=False, nonneg=False, finite=True):
+    x = _number(name, v)
     if finite and not math.isfinite(x):
         raise ParameterError(f"parameter {name!r} = {v!r} must be finite")
     if positive and not x > 0:

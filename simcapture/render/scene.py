@@ -28,9 +28,17 @@ What is not built or traced
 - Bands are selected by :func:`simcapture.spectral.select_bands` (in :mod:`simcapture.render.session`).
 
 Texture orientation: Mitsuba's rectangle puts texture row 0 at its local -y edge, so the display
-image is flipped vertically at upload; column 0 is at local -x, which the camera sees on its left.
-The film reads out rotated by 180° (see :mod:`simcapture.camera.filmplane`). A test renders an
-asymmetric image and checks that the capture shows it upright and unmirrored.
+image is flipped **vertically only** at upload; it is not mirrored. Column 0 is at local -x = world -x,
+which a camera looking along -z with +y up sees on its left, i.e. where a viewer facing the panel sees
+the image's left. The lens inverts the image on the film (u = 0 is imaged at film +x: what DESIGN.md's
+"mirror the display texture" note describes); the film reads out rotated by 180° (see
+:mod:`simcapture.camera.filmplane`), which undoes the inversion, so no mirror is needed. Tests render an
+asymmetric image and check that capture and GT show it upright and unmirrored, at the hand projection.
+
+Ground truth: ``gt_camera`` (ideal lens) gets the fitted chief-ray remap ``plan.gt`` g0..k3 as the
+derived ``gt_distortion_*`` values (checked after loading, set through ``mi.traverse`` if the scene file
+does not declare them), and its radiometric scale is the capture's flat-field level at the film centre
+(:meth:`RenderScene.flat_field_ratio`, applied by :mod:`simcapture.render.session`).
 """
 
 from __future__ import annotations
@@ -358,6 +366,9 @@ def plan_scene(p: CaptureParams) -> ScenePlan:
         "aperture_diameter_mm": ap_d, "focal_length_mm": plan.focal_length_mm,
         "gt_sensor_z_mm": gt["sensor_z_mm"], "gt_aperture_z_mm": gt["aperture_z_mm"],
         "gt_aperture_diameter_mm": gt["aperture_diameter_mm"], "gt_focal_length_mm": f_gt,
+        # the fitted chief-ray remap of the GT film point (filmplane ideal mode's distortion_g0..k3)
+        "gt_distortion_g0": gt["g0"], "gt_distortion_k1": gt["k1"], "gt_distortion_k2": gt["k2"],
+        "gt_distortion_k3": gt["k3"],
         "display_half_w": display["half_size_mm"][0], "display_half_h": display["half_size_mm"][1],
         # the clipped rectangle's centre: local offset rotated by the yaw (local x -> (cos, 0, -sin)),
         # then the pose offset
@@ -371,6 +382,14 @@ def plan_scene(p: CaptureParams) -> ScenePlan:
 # ------------------------------------------------------------------------------------------------
 # Mitsuba
 # ------------------------------------------------------------------------------------------------
+def _mi_float_1(value: float, jit: bool):
+    """A one-element Mitsuba float array (a filmplane exposed parameter) in the current variant."""
+    import drjit as dr
+    import mitsuba as mi
+
+    return mi.Float([float(value)]) if jit else dr.scalar.ArrayXf([float(value)])
+
+
 class RenderScene:
     """The loaded Mitsuba scene of a :class:`ScenePlan` and the operations of the band loop.
 
@@ -425,6 +444,7 @@ class RenderScene:
             V, F, N = stop_annulus(plan.lens.stop.z_mm, 0.5 * plan.lens.stop.diameter_mm)
             self._set_mesh("stop", V, F, N)
         self.params.update()
+        self._set_gt_distortion()
         self.texture_key = "display.emitter.radiance.data"
         if self.has_display and self.texture_key not in self.params:
             raise ParameterError(f"scene file {str(path)!r}: the display must carry a bitmap radiance texture")
@@ -455,6 +475,28 @@ class RenderScene:
         self._assign(f"{shape_id}.vertex_positions", fl(np.ascontiguousarray(V, dtype=np.float32).ravel()))
         self._assign(f"{shape_id}.vertex_normals", fl(np.ascontiguousarray(N, dtype=np.float32).ravel()))
         self._assign(f"{shape_id}.faces", ui(np.ascontiguousarray(F, dtype=np.uint32).ravel()))
+
+    def _set_gt_distortion(self) -> None:
+        """Give ``gt_camera`` the fitted chief-ray remap (``plan.gt`` g0, k1, k2, k3).
+
+        The scene files pass them as ``$gt_distortion_*``; a scene file that does not declare them gets
+        them through ``mi.traverse`` (opaque parameters: no recompile). Either way the sensor's values are
+        checked, so the GT can never silently render with the plain ideal lens' scale.
+        """
+        gt = self.sensors.get("gt_camera")
+        if gt is None or getattr(gt, "lens_mode", None) != "ideal":
+            return
+        want = {k: float(self.plan.gt[k]) for k in ("g0", "k1", "k2", "k3")}
+        if any(not math.isclose(gt.value(f"distortion_{k}"), v, rel_tol=1e-6, abs_tol=1e-15)
+               for k, v in want.items()):
+            for k, v in want.items():
+                key = f"gt_camera.distortion_{k}"
+                self._assign(key, _mi_float_1(v, self.jit))
+            self.params.update()
+        got = {k: gt.value(f"distortion_{k}") for k in want}
+        bad = {k: (got[k], v) for k, v in want.items() if not math.isclose(got[k], v, rel_tol=1e-6, abs_tol=1e-12)}
+        if bad:
+            raise ParameterError(f"gt_camera: distortion (got, fitted) {bad} could not be set")
 
     def set_eta(self, eta: float) -> None:
         """Lens IOR for the next render: the integrator's opaque value (lensfollow) or the BSDF's eta (path)."""
@@ -535,6 +577,56 @@ class RenderScene:
             dr.scatter_reduce(dr.ReduceOp.Add, acc, val, dr.repeat(dr.arange(mi.UInt32, len(px)), int(spp)))
             out[px] = np.array(acc, dtype=np.float64) / int(spp)
         return out.reshape(H, W)
+
+    def flat_field_ratio(self, radius_mm: float = 1.0, samples: int = 1 << 19, batches: int = 4,
+                         seed: int = 4242) -> dict:
+        """Capture / ground-truth film irradiance for a uniform display, near the axis: the GT's radiometric scale.
+
+        The ground truth is the display through an *ideal* lens of the capture lens' focal length and stop,
+        so its brightness differs from the capture's: the pinhole's film sits 44 mm behind the hole while the
+        GT lens (f = 44 mm) focuses ~45.7 mm behind its plane ((44/45.7)² = 0.93), and a real lens loses light
+        to Fresnel reflection, TIR, its Fresnel risers and valleys. Multiplying the GT by this ratio makes a
+        uniformly white display give the same level in GT and capture at the film centre (the capture's
+        flat-field level), so a reconstruction that removes the lens blur exactly matches the GT there.
+
+        Both cameras trace the same film pixels (centres within ``radius_mm`` of the axis; at least the
+        central 2x2) with a uniform display of radiance 1, ``samples`` samples per camera in ``batches``
+        independent batches. Returns ``ratio``, its standard error ``ratio_se`` (from the batch spread),
+        ``pixels``, ``spp``. Scenes without a display: ratio 1 (no flat field to measure; stated).
+        """
+        H, W = self.film_shape("camera")
+        if not self.has_display:
+            return {"ratio": 1.0, "ratio_se": 0.0, "pixels": 0, "spp": 0,
+                    "method": "scene has no display: no flat field, GT unscaled"}
+        pitch_mm = self.plan.params.pixel_pitch_um * 1e-3
+        x = (np.arange(W) - (W - 1) / 2) * pitch_mm
+        y = ((H - 1) / 2 - np.arange(H)) * pitch_mm
+        r = np.hypot(*np.meshgrid(x, y))
+        sel = r <= max(radius_mm, float(np.sort(r.ravel())[min(3, r.size - 1)]) * (1 + 1e-9))
+        idx = np.flatnonzero(sel.ravel()).astype(np.uint32)
+        if not self.jit:  # the scalar fallback renders the whole film (Python sensor calls): keep it short
+            samples, n_px = min(samples, 1 << 14), H * W
+        else:
+            n_px = len(idx)
+        K = max(2, int(batches))
+        spp = max(4, int(samples) // (n_px * K))
+        tex_w, tex_h = self.plan.display["texture_px"]
+        self.set_display(np.ones((tex_h, tex_w), np.float32))
+        cap, gt = np.zeros(K), np.zeros(K)
+        for j in range(K):
+            cap[j] = self.render_pixels("camera", idx, spp, seed + 2 * j)[sel].mean()
+            gt[j] = self.render_pixels("gt_camera", idx, spp, seed + 2 * j + 1)[sel].mean()
+        if not gt.mean() > 0:
+            raise ParameterError("ground truth: the gt_camera receives no light from a uniform display at the film "
+                                 "centre (check its pose and aperture)")
+        ratio = float(cap.mean() / gt.mean())
+        # delta method on the ratio of two independent batch means
+        se = ratio * math.sqrt((cap.var(ddof=1) / cap.mean() ** 2 + gt.var(ddof=1) / gt.mean() ** 2) / K) \
+            if cap.mean() > 0 else float("nan")
+        return {"ratio": ratio, "ratio_se": float(se), "pixels": int(sel.sum()), "spp": int(spp * K),
+                "radius_mm": float(radius_mm),
+                "method": f"uniform display (radiance 1), mean film irradiance of camera / gt_camera over the "
+                          f"{int(sel.sum())} pixels within {radius_mm} mm of the axis, {K} batches"}
 
     def lit_pixels(self, spp: int = 8, margin_px: int | None = None, seed: int = 12345) -> tuple[np.ndarray, float]:
         """Flat indices of the film pixels that receive light from the display (see the module docstring).

@@ -22,7 +22,11 @@ Outline of one capture
    dispersion, so its band images are linear in the display's channels:
    ``E_gt,b = black_b G_1 + Σ_c P_b,c G_c`` with four renders ``G_1, G_R, G_G, G_B`` of the unit
    drive images. Camera RGB from the same QE, gains, white balance and colour matrix as the capture,
-   without noise, mosaic, full-well clip or dark signal.
+   without noise, mosaic, full-well clip or dark signal. Radiometric scale: the GT is multiplied by the
+   capture / GT film irradiance of a uniform display at the film centre
+   (:meth:`RenderScene.flat_field_ratio`, measured once per session, ``capture.json`` →
+   ``gt_radiometric_scale``), so a white display gives the same level in both there (the capture's
+   flat-field level) for every lens: the ideal lens' throughput is not the pinhole's nor the thin plate's.
 6. Files (all atomic, :mod:`simcapture.io`; ``capture.json`` last, so its presence marks a complete
    capture): ``capture_raw.exr``, ``capture_rgb.exr``, ``gt_rgb.exr``, ``capture.png``, ``gt.png``
    (previews share one scale: GT's 99.5th percentile -> 0.95, then sRGB), ``bands.exr`` with
@@ -170,6 +174,11 @@ class CaptureSession:
         t1 = time.perf_counter()
         self.lit_idx, self.lit_fraction = self.scene.lit_pixels()
         self.lit_time_s = time.perf_counter() - t1
+        # the GT's radiometric scale: the capture's flat-field level at the film centre (see
+        # RenderScene.flat_field_ratio); measured once per session with fixed seeds
+        t1 = time.perf_counter()
+        self.gt_scale = self.scene.flat_field_ratio()
+        self.gt_scale["time_s"] = time.perf_counter() - t1
         self._fast = None
         self.load_time_s = time.perf_counter() - t0
 
@@ -196,10 +205,15 @@ class CaptureSession:
             except ImportError as exc:
                 raise ParameterError(f"--method fast needs simcapture.psf.fast ({exc})") from None
             p = self.params
+            # the same lens-crossing limit and the same exit-aperture disc as the traced film-plane camera
+            # (for a curved last surface, e.g. the 10 mm design, the disc sits at the surface's largest z
+            # and is padded; FastRenderer's own default, last vertex + clear diameter, clips the rim)
             self._fast = FastRenderer(self.plan.lens, sensor_z_mm=self.plan.sensor_z_mm,
                                       object_distance_mm=p.display_distance_mm,
                                       film=FilmGrid(p.resolution[0], p.resolution[1], p.pixel_pitch_um),
-                                      wavelengths_nm=self.bands.center_nm, settings=FastSettings())
+                                      wavelengths_nm=self.bands.center_nm,
+                                      settings=FastSettings(max_interfaces=max(1, p.max_depth - 1)),
+                                      exit_aperture_mm=(self.plan.aperture_z_mm, self.plan.aperture_diameter_mm))
         return self._fast
 
     def capture(self, image=None, out_dir=None, seed: int | None = None, overrides: Mapping | None = None, *,
@@ -212,7 +226,7 @@ class CaptureSession:
         import dataclasses
 
         from simcapture import io
-        from simcapture.camera import compute_raw, photons_per_pixel, sensor_band_qe
+        from simcapture.camera import compute_raw, display_band_qe, photons_per_pixel, sensor_band_qe
         from simcapture.camera.isp import IspConfig, apply_colour_matrix, process_raw, srgb_encode
 
         t_start = time.perf_counter()
@@ -323,6 +337,7 @@ class CaptureSession:
                 G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))
                 if bar:
                     bar.update(1)
+            G *= self.gt_scale["ratio"]  # the capture's flat-field level (capture/GT for a uniform display)
             if has_display:
                 E_gt = black[:, None, None] * G[0] + np.einsum("bc,chw->bhw", P, G[1:])
             else:
@@ -341,10 +356,15 @@ class CaptureSession:
         switches = (NoiseSwitches() if p.noise == "all" else NoiseSwitches.none() if p.noise == "none"
                     else NoiseSwitches.only(*p.noise.split(",")))
         rng = np.random.default_rng(_seed(p.seed, 0x5E45))
-        sens = compute_raw(E, self.bands, cfg, rng, switches)
+        # band QE: photon-weighted by the display white for a display scene (exact for greys, < 1 % for pure
+        # primaries at 30-nm bands; the plain band average errs ~3 % in red for the spiky LCD white); the plain
+        # average for a scene of spectrally flat emitters (exact there). The ISP calibrates on the lab display,
+        # so its white balance and colour matrix always use the display-weighted QE.
+        qe_display = display_band_qe(self.bands, self.lcd, cfg)
+        qe = qe_display if has_display else sensor_band_qe(self.bands, cfg)
+        sens = compute_raw(E, self.bands, cfg, rng, switches, qe=qe)
         # display white balance and colour matrix: the lab's calibration display (also for 3-D scenes)
-        rgb, isp_info = process_raw(sens.raw_dn, cfg, IspConfig(), bands=self.bands, lcd=self.lcd)
-        qe = sensor_band_qe(self.bands, cfg)
+        rgb, isp_info = process_raw(sens.raw_dn, cfg, IspConfig(), bands=self.bands, lcd=self.lcd, qe=qe_display)
         photons = photons_per_pixel(E_gt, self.bands, cfg.pixel_pitch_um, cfg.exposure_s)  # (B, H, W)
         e_gt = np.einsum("bhw,bk->hwk", photons, qe)
         norm = e_gt * cfg.conversion_gain_dn_per_e / (cfg.white_level_dn - cfg.black_level_dn)
@@ -376,7 +396,7 @@ class CaptureSession:
             "image": (image if isinstance(image, str) else (p.image if image is None else "array"))
             if has_display else None,
             "variant": self.variant, "versions": _versions(), "scene": self.plan.to_dict(),
-            "lens_mesh": self.scene.mesh_info,
+            "lens_mesh": self.scene.mesh_info, "gt_radiometric_scale": self.gt_scale,
             "bands": {"all": self.all_bands.to_dict(), "selection": self.selection.to_dict(), "per_band": per_band},
             "lit_fraction": self.lit_fraction, "lit_pixels": int(len(self.lit_idx)),
             "sensor": dataclasses.asdict(cfg), "isp": isp_info,

@@ -66,7 +66,10 @@ def hand_electrons_per_unit_geometry(L, pitch_um, t_s, bands_edges=None):
     """Electrons per pixel per (sr) of E/L for CFA R, G, B.
 
     ``bands_edges`` None: the continuous integral ∫ L A t QE λ/(hc) dλ (the physical truth). Given
-    (B, 2): the band model with plain band-averaged L and QE (what the renderer + sensor compute).
+    (B, 2): the band model the renderer + sensor compute (ARCHITECTURE: band-averaged L and, for the
+    spiky LCD, the band QE photon-weighted by the display white, ``camera.display_band_qe``):
+    Q_b = ∫_b L QE λ dλ / (L_b Δλ λ_c), so for the white itself each kept band's electrons are exact
+    and only the skipped bands differ from the continuous integral.
     """
     Q = hand_qe()
     A = (pitch_um * 1e-6) ** 2
@@ -76,8 +79,9 @@ def hand_electrons_per_unit_geometry(L, pitch_um, t_s, bands_edges=None):
     for lo, hi in bands_edges:
         m = (WL >= lo) & (WL <= hi)
         Lb = np.trapezoid(L[m], WL[m]) / (hi - lo)
-        Qb = np.trapezoid(Q[m], WL[m], axis=0) / (hi - lo)
-        out += Lb * (hi - lo) * A * t_s * 0.5 * (lo + hi) * 1e-9 / (H_J_S * C_M_S) * Qb
+        lam_c = 0.5 * (lo + hi)
+        Qb = np.trapezoid((L * WL)[m, None] * Q[m], WL[m], axis=0) / (Lb * (hi - lo) * lam_c)
+        out += Lb * (hi - lo) * A * t_s * lam_c * 1e-9 / (H_J_S * C_M_S) * Qb
     return out
 
 
@@ -207,7 +211,7 @@ def test_white_film_irradiance_matches_hand(ideal, ideal_white):
 
 
 def test_white_raw_dn_matches_hand_band_model(ideal, ideal_white):
-    """Raw DN of a white capture = 512 + K · electrons of the band model (plain band-averaged QE), to 1 %.
+    """Raw DN of a white capture = 512 + K · electrons of the band model (display-white-weighted band QE), to 1 %.
 
     Pins LCD luminance scaling, film irradiance (π sin²θ_o/m², cos⁴), pixel area of the native 5.97 µm
     pixel, photons per joule, QE scale, conversion gain and black level together. Noise: 16-32 pixels
@@ -224,11 +228,6 @@ def test_white_raw_dn_matches_hand_band_model(ideal, ideal_white):
     assert got[1] / 0.31 == pytest.approx(37_640, rel=0.02)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "session.capture passes no qe to compute_raw/process_raw, so the sensor uses the plain band-averaged "
-    "QE (sensor_band_qe); with the spiky LCD white and 30-nm bands the red channel's electrons come out "
-    "2.9 % low (G +0.5 %, B -0.4 %) vs the continuous integral. ARCHITECTURE asks for "
-    "camera.display_band_qe(bands, lcd, cfg) (exact for greys) passed to the sensor AND the ISP and GT."))
 def test_white_raw_dn_matches_continuous_spectral_integral(ideal, ideal_white):
     """Raw DN = 512 + K ∫ E A t QE λ/(hc) dλ (the physical truth, no band model), to 1 %."""
     _, raw, _ = ideal_white
@@ -431,12 +430,7 @@ def test_top_left_block_lands_top_left(which, request, block_captures):
 
 @pytest.mark.parametrize("which", [
     "ideal",
-    pytest.param("pinhole", marks=pytest.mark.xfail(strict=True, reason=(
-        "the fitted GT distortion (plan.gt g0, k1, k2, k3; pinhole g0 = 1.0385) is never written into the "
-        "gt_camera sensor (scenes/lcd.xml gt_camera has no distortion_* properties, plan.derived has no "
-        "entries, RenderScene never sets gt_camera.distortion_*): the GT is imaged at the ideal lens' "
-        "scale 0.03808 instead of the pinhole's 0.03667 (3.85 %), so the block centre is 0.30 px (row) and "
-        "0.41 px (col) off at r = 8.8 mm on a 60x40 film (0.34 mm: ~5.7 px at 600x400; 0.5 mm, ~8.5 px, at the display corner)."))),
+    "pinhole",
 ])
 def test_gt_block_lands_where_the_capture_puts_it(which, request, block_captures):
     """Off-axis alignment: capture centroid (noise: 0.2 px) and GT centroid (noise-free, 0.1 px) at the
@@ -449,11 +443,6 @@ def test_gt_block_lands_where_the_capture_puts_it(which, request, block_captures
     assert _coverage_centroid(gt, H, W) == pytest.approx(want, abs=0.1)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the GT remap fitted in simcapture/render/scene.py plan_scene (_fit_gt_distortion -> plan.gt g0..k3, "
-    "thin plate g0 = 1.0091, k1 = 5.4e-5, k2 = -1.4e-6 mm^-4) is never passed to the gt_camera sensor: "
-    "its distortion_g0..k3 stay 1, 0, 0, 0 (lcd.xml declares none; plan.derived has none), so the GT does "
-    "not carry the lens' chief-ray mapping (radial error ~2 % at r = 13 mm, ~5 px at 600x400)."))
 def test_gt_camera_carries_the_fitted_distortion(thinplate):
     gt = thinplate.scene.sensors["gt_camera"]
     got = [gt.value(f"distortion_{k}") for k in ("g0", "k1", "k2", "k3")]

@@ -269,7 +269,7 @@ def test_lensfollow_agrees_with_mitsuba_path_integrator(mono_variant):
 def test_noise_off_gives_the_expected_raw(mono_variant, tmp_path):
     """noise=none skips every noise stage: the raw is the noise-free expectation (deterministic in the seed
     of the sensor, only the MC samples differ)."""
-    from simcapture.camera import expected_raw
+    from simcapture.camera import display_band_qe, expected_raw, sensor_band_qe
     from simcapture.render.session import CaptureSession
 
     sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "noise": "none"})
@@ -279,7 +279,11 @@ def test_noise_off_gives_the_expected_raw(mono_variant, tmp_path):
     bands = io.read_exr(tmp_path / "bands.exr")
     E = np.stack([bands[f"E_{c:.1f}nm"] for c in sess.bands.center_nm])
     cfg = sess.sensor_config
-    np.testing.assert_allclose(raw, expected_raw(E, sess.bands, cfg), rtol=1e-5, atol=1e-3)
+    # the session's sensor uses the band QE weighted by the display white (ARCHITECTURE), not the plain average
+    qe = display_band_qe(sess.bands, sess.lcd, cfg)
+    np.testing.assert_allclose(raw, expected_raw(E, sess.bands, cfg, qe=qe), rtol=1e-5, atol=1e-3)
+    plain = expected_raw(E, sess.bands, cfg, qe=sensor_band_qe(sess.bands, cfg))
+    assert np.abs(raw - plain).max() > 10.0  # the two QEs differ measurably (red ~3 % of the signal)
     with pytest.raises(ParameterError, match="noise"):
         resolve_params("scenes/lcd.xml", {"noise": "shot,gremlins"})
 
@@ -374,3 +378,81 @@ def test_gt_distortion_modes(mono_variant):
     assert abs(lens_gt["distortion_at_edge_percent"]) > 0.2  # the modes really differ
     assert lens_gt["fit_max_error_um"] < 30.0  # < 1/2 of a 59.7 um preview pixel
     assert none_gt["fit_max_error_um"] > 2 * lens_gt["fit_max_error_um"]  # 'none' is off by the distortion
+
+
+# ------------------------------------------------------------------------------------------------
+# exposure fractions, GT distortion wiring, GT radiometric scale
+# ------------------------------------------------------------------------------------------------
+def test_exposure_accepts_exact_fractions():
+    """The scene default is exactly 1/30 s (not 0.0333333, 1e-5 short); any number parameter takes a/b."""
+    assert read_defaults("scenes/lcd.xml")["exposure"] == "1/30"
+    assert resolve_params("scenes/lcd.xml").exposure_s == 1.0 / 30.0
+    assert resolve_params("scenes/lcd.xml", {"exposure": " 1 / 8 "}).exposure_s == 0.125
+    assert resolve_params("scenes/lcd.xml", {"exposure": "2.5e-3"}).exposure_s == 0.0025
+    assert resolve_params("scenes/lcd.xml", {"display_x": "-600/4"}).display_x_mm == -150.0
+
+
+@pytest.mark.parametrize("value, match", [
+    ("1/0", "nonzero b"), ("inf/2", "finite a"), ("1/2/3", "fraction a/b"), ("a/30", "fraction a/b"),
+    ("/30", "fraction a/b"), ("-1/30", "must be > 0"), ("1/-30", "must be > 0"), ("0/5", "must be > 0"),
+])
+def test_bad_exposure_fractions_are_named(value, match):
+    with pytest.raises(ParameterError, match=r"'exposure' = '" + value.replace("/", "/").replace("+", r"\+")
+                       + r"'.*" + match.replace("/", "/")):
+        resolve_params("scenes/lcd.xml", {"exposure": value})
+
+
+def test_gt_camera_gets_the_fitted_distortion_even_without_xml_properties(mono_variant):
+    """The scene files pass plan.gt's g0..k3 as $gt_distortion_*; RenderScene also writes them through
+    mi.traverse when a scene declares none (here: reset to the plain ideal lens, then re-applied)."""
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_pinhole.xml", {**SMALL, "resolution": "24x16"})
+    gt = sess.scene.sensors["gt_camera"]
+    want = [sess.plan.gt[k] for k in ("g0", "k1", "k2", "k3")]
+    # pinhole: r_film = rho 44/1200 against the ideal lens' rho v/o: g0 = v 1200 / (o 44), no distortion
+    v, o = sess.plan.gt["sensor_z_mm"] - sess.plan.gt["aperture_z_mm"], sess.plan.gt["object_distance_mm"]
+    assert want[0] == pytest.approx(v * 1200.0 / (o * 44.0), rel=1e-9) and want[0] > 1.03
+    for k in ("g0", "k1", "k2", "k3"):
+        sess.scene.params[f"gt_camera.distortion_{k}"] = type(sess.scene.params[f"gt_camera.distortion_{k}"])(
+            [1.0 if k == "g0" else 0.0])
+    sess.scene.params.update()
+    assert gt.value("distortion_g0") == 1.0
+    sess.scene._set_gt_distortion()
+    assert [gt.value(f"distortion_{k}") for k in ("g0", "k1", "k2", "k3")] == pytest.approx(want, rel=1e-6,
+                                                                                              abs=1e-12)
+
+
+def test_pinhole_gt_scale_is_the_film_distance_ratio(mono_variant):
+    """Pinhole (film 44 mm behind a 0.2 mm hole) vs the GT ideal lens (same 0.2 mm stop, film at the Gaussian
+    image distance v = 45.68 mm): on axis E = L A / d² against π L R² / v² (R²/v² ≪ 1), so the GT's
+    scale is (v / 44)² = 1.0776 to < 1e-4; measured by tracing both cameras on a uniform display."""
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_pinhole.xml", {**SMALL, "resolution": "24x16"})
+    v = sess.plan.gt["sensor_z_mm"] - sess.plan.gt["aperture_z_mm"]
+    assert v == pytest.approx(1.0 / (1 / 44.0 - 1 / 1199.5), rel=1e-9)  # GT plane 0.5 mm before the hole
+    s = sess.gt_scale
+    assert s["ratio"] == pytest.approx((v / 44.0) ** 2, rel=1e-4)
+    assert s["ratio_se"] < 1e-4 and s["pixels"] >= 4
+
+
+@pytest.mark.parametrize("scene, spp", [("lcd_pinhole", 16), ("lcd", 256)])
+def test_gt_matches_the_capture_flat_field_level(mono_variant, tmp_path, scene, spp):
+    """Flat field as the lab takes it (white frame minus black frame, noise off): gt_rgb = capture_rgb at the
+    film centre, to the MC error (pinhole: < 0.1 %; thin plate at 256 spp: ~0.6 % over 16 pixels). The black
+    frame removes the capture's mean dark signal (0.4 e- of ~80-210 e- in the 2 s pinhole frame), which the
+    GT (the scene, not the sensor) never has. Without the scale the GT would be 7.2 % dimmer (pinhole) or
+    15 % brighter (thin plate: the ideal lens has no Fresnel, riser or valley losses)."""
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession(f"scenes/{scene}.xml", {**SMALL, "noise": "none", "spp": str(spp), "batches": "4"})
+    frames = {}
+    for code in (255, 0):
+        rec = sess.capture(np.full((40, 60, 3), code, np.uint8), tmp_path / str(code), seed=5)
+        frames[code] = [io.read_exr(tmp_path / str(code) / n)["RGB"] for n in ("capture_rgb.exr", "gt_rgb.exr")]
+    cap, gt = (frames[255][i] - frames[0][i] for i in range(2))
+    c = (slice(14, 18), slice(22, 26))  # the central 4x4 pixels of the 48x32 film (r < 3 mm)
+    ratio = cap[c].mean(axis=(0, 1)) / gt[c].mean(axis=(0, 1))
+    np.testing.assert_allclose(ratio, 1.0, atol=0.003 if scene == "lcd_pinhole" else 0.02)
+    assert abs(rec["gt_radiometric_scale"]["ratio"] - 1.0) > 0.07  # the scale matters for both lenses
