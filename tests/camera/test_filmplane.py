@@ -166,6 +166,33 @@ def test_ideal_lens_maps_object_upright_to_conjugate_point(mono):
     assert rms_mm < 0.03
 
 
+def test_ideal_lens_distortion_remap_moves_the_image_radially(mono):
+    """distortion_g0..k3: the film point p sees what the plain ideal lens images at g(|p|) p, so a point
+    imaged at r_ideal by the plain lens appears at the r with r g(r) = r_ideal (the GT's chief-ray remap)."""
+    from scipy.optimize import brentq
+
+    mi = mono
+    f, o = 50.0, 1000.0
+    s = 1 / (1 / f - 1 / o)
+    x0, y0 = 12.0, -8.0
+    pitch_um, W, H = 20.0, 121, 121
+    g0, k1, k2, k3 = 1.05, 0.08, -0.01, 0.002
+    scene = make_scene(mi, {"lens_mode": "ideal", "sensor_z": s, "aperture_diameter": 10.0, "focal_length": f,
+                            "pixel_pitch_um": pitch_um, "distortion_g0": g0, "distortion_k1": k1,
+                            "distortion_k2": k2, "distortion_k3": k3},
+                       _small_source(mi, x0, y0, -o, 0.3), width=W, height=H, spp=64)
+    sensor = scene.sensors()[0]
+    assert [sensor.value(f"distortion_{k}") for k in ("g0", "k1", "k2", "k3")] == [g0, k1, k2, k3]
+    cx, cy, _ = _centroid_and_rms(render_np(mi, scene), pitch_um * 1e-3)
+    r_ideal = s / o * math.hypot(x0, y0)
+    r = brentq(lambda q: q * g0 * (1 + k1 * q ** 2 + k2 * q ** 4 + k3 * q ** 6) - r_ideal, 0.0, r_ideal)
+    assert r_ideal / r > 1.08  # the remap moves the image by > 8 %: ~3 px here
+    u = np.array([x0, y0]) / math.hypot(x0, y0)
+    pitch_mm = pitch_um * 1e-3
+    assert cx == pytest.approx(W / 2 + r * u[0] / pitch_mm, abs=0.15)
+    assert cy == pytest.approx(H / 2 - r * u[1] / pitch_mm, abs=0.15)
+
+
 def test_ideal_lens_defocus_blur_diameter(mono):
     """Film behind focus by ds: blur disc diameter D * ds / s_focus (the aperture sample is live)."""
     mi = mono
