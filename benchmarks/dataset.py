@@ -96,8 +96,12 @@ def main(argv=None) -> int:
         load_before = os.getloadavg()
         one = _run(cfg, tmp / "w1", 1, args.samples)
         two = _run(cfg, tmp / "w2", 2, args.samples)
-        same = ({k: comparable_record(v) for k, v in latest_records(read_manifest(tmp / "w1" / "manifest.jsonl")[0]).items()}
-                == {k: comparable_record(v) for k, v in latest_records(read_manifest(tmp / "w2" / "manifest.jsonl")[0]).items()})
+        m1, m2 = ({k: comparable_record(v) for k, v in latest_records(read_manifest(tmp / w / "manifest.jsonl")[0]).items()}
+                  for w in ("w1", "w2"))
+        strip = lambda r: {k: v for k, v in r.items() if k not in ("files", "data_sha256", "mc_rel_error")}  # noqa: E731
+        same = {"records_except_files": {k: strip(r) for k, r in m1.items()} == {k: strip(r) for k, r in m2.items()},
+                "image_files_bitwise_fraction": sum(m1[k]["data_sha256"] == m2.get(k, {}).get("data_sha256")
+                                                    for k in m1) / max(1, len(m1))}
         job_only = _run(_config("analytic", args.resolution, 1), tmp / "analytic", 1, args.samples)
         load_after = os.getloadavg()
     finally:
@@ -125,7 +129,8 @@ def main(argv=None) -> int:
               f"projected at 100 / 1000 samples per worker: {100 * r['overhead_fraction_projected']['100']:.1f} % / "
               f"{100 * r['overhead_fraction_projected']['1000']:.2f} %")
     print(f"  scaling 1 -> 2 workers: x{result['scaling_2_over_1_wall']:.2f} (wall), x{result['scaling_2_over_1_steady']:.2f} (steady)")
-    print(f"  manifests identical 1 vs 2 workers: {same}")
+    print(f"  1 vs 2 workers: records identical (minus timings and checksums): {same['records_except_files']}; "
+          f"samples with bitwise-identical image files: {100 * same['image_files_bitwise_fraction']:.0f} %")
     print(f"  job overhead per sample (analytic renderer): {job_only['overhead_ms_per_sample_excl_load']:.1f} ms "
           f"(commit + manifest {job_only['commit_ms_per_sample']:.1f} ms)")
     print(f"  -> {args.out}")
