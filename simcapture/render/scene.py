@@ -589,18 +589,21 @@ class RenderScene:
         uniformly white display give the same level in GT and capture at the film centre (the capture's
         flat-field level), so a reconstruction that removes the lens blur exactly matches the GT there.
 
-        Both cameras trace the same film pixels (centres within ``radius_mm`` of the axis; at least the
-        central 2x2) with a uniform display of radiance 1, ``samples`` samples per camera in ``batches``
-        independent batches. Returns ``ratio``, its standard error ``ratio_se`` (from the batch spread),
-        ``pixels``, ``spp``. Scenes without a display: ratio 1 (no flat field to measure; stated).
+        Both cameras trace the same film pixels (centres within ``radius_mm`` of the film centre; at least
+        the nearest 4) with a uniform display of radiance 1, ``samples`` samples per camera in ``batches``
+        independent batches. Where the display does not cover the film centre with a margin (e.g.
+        ``lcd_offaxis.xml``), the pixels around the image of the (visible) display's centre are used
+        instead (``centre_mm`` in the result). Returns ``ratio``, its standard error ``ratio_se`` (from the
+        batch spread), ``pixels``, ``spp``. Scenes without a display: ratio 1 (no flat field; stated).
         """
         H, W = self.film_shape("camera")
         if not self.has_display:
             return {"ratio": 1.0, "ratio_se": 0.0, "pixels": 0, "spp": 0,
                     "method": "scene has no display: no flat field, GT unscaled"}
+        x0, y0 = self._flat_field_centre(radius_mm)
         pitch_mm = self.plan.params.pixel_pitch_um * 1e-3
-        x = (np.arange(W) - (W - 1) / 2) * pitch_mm
-        y = ((H - 1) / 2 - np.arange(H)) * pitch_mm
+        x = (np.arange(W) - (W - 1) / 2) * pitch_mm - x0
+        y = ((H - 1) / 2 - np.arange(H)) * pitch_mm - y0
         r = np.hypot(*np.meshgrid(x, y))
         sel = r <= max(radius_mm, float(np.sort(r.ravel())[min(3, r.size - 1)]) * (1 + 1e-9))
         idx = np.flatnonzero(sel.ravel()).astype(np.uint32)
@@ -624,9 +627,27 @@ class RenderScene:
         se = ratio * math.sqrt((cap.var(ddof=1) / cap.mean() ** 2 + gt.var(ddof=1) / gt.mean() ** 2) / K) \
             if cap.mean() > 0 else float("nan")
         return {"ratio": ratio, "ratio_se": float(se), "pixels": int(sel.sum()), "spp": int(spp * K),
-                "radius_mm": float(radius_mm),
+                "radius_mm": float(radius_mm), "centre_mm": [float(x0), float(y0)],
                 "method": f"uniform display (radiance 1), mean film irradiance of camera / gt_camera over the "
-                          f"{int(sel.sum())} pixels within {radius_mm} mm of the axis, {K} batches"}
+                          f"{int(sel.sum())} pixels within {radius_mm} mm of the film point {x0:.3g}, {y0:.3g} mm "
+                          f"(upright read-out), {K} batches"}
+
+    def _flat_field_centre(self, radius_mm: float, margin_mm: float = 1.0) -> tuple[float, float]:
+        """Film point (upright read-out x, y in mm) of the flat-field measurement: the film centre when the
+        display covers a disc of ``radius_mm + margin_mm`` around it (on the film), else the image of the
+        visible display rectangle's centre (through the chief-ray mapping)."""
+        d, disp = self.plan.derived, self.plan.display
+        cx, cy = float(d["display_x"]), float(d["display_y"])  # visible rectangle centre, lens frame, mm
+        hw, hh = disp["half_size_mm"]
+        need = (radius_mm + margin_mm) / max(float(disp["magnification"]), 1e-9)  # on the display, mm
+        p = self.plan.params
+        if p.display_yaw_deg == 0.0 and p.display_roll_deg == 0.0 and abs(cx) + need <= hw and abs(cy) + need <= hh:
+            return 0.0, 0.0
+        rho = math.hypot(cx, cy)
+        if rho == 0.0:
+            return 0.0, 0.0
+        r = float(np.interp(rho, self.plan.mapping["rho_mm"], self.plan.mapping["r_film_mm"]))
+        return cx * r / rho, cy * r / rho  # upright read-out: film +x shows scene +x
 
     def lit_pixels(self, spp: int = 8, margin_px: int | None = None, seed: int = 12345) -> tuple[np.ndarray, float]:
         """Flat indices of the film pixels that receive light from the display (see the module docstring).

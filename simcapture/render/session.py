@@ -14,8 +14,11 @@ Outline of one capture
    integrator's IOR is opaque, so only band 1 compiles); ``batches`` independent batches of
    ``spp / batches`` samples trace the lit film pixels. Result: band-averaged film irradiance
    ``E_b (H, W)`` W·m⁻²·nm⁻¹ and its Monte-Carlo standard error (spread of the batch means / √K).
-3. Sensor (:func:`simcapture.camera.compute_raw`, EMVA 1288 stages, seeded): raw DN, RGGB.
-4. ISP (:func:`simcapture.camera.isp.process_raw`): linear sRGB (display white balance, colour matrix).
+3. Sensor (:func:`simcapture.camera.compute_raw`, EMVA 1288 stages, seeded): raw DN, RGGB, with the
+   band QE photon-weighted by the display white (:func:`simcapture.camera.display_band_qe`; the plain
+   band average for a scene of spectrally flat emitters).
+4. ISP (:func:`simcapture.camera.isp.process_raw`): linear sRGB (display white balance, colour matrix,
+   both from the display-weighted QE).
 5. Ground truth: the same display through the ideal lens of the same focal length and pose on the
    same pixel grid (``gt_camera``), with the thin-plate lens' chief-ray mapping (``gt=lens``,
    default: pixel-aligned with the capture) or undistorted (``gt=none``). The ideal lens has no

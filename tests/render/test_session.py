@@ -456,3 +456,19 @@ def test_gt_matches_the_capture_flat_field_level(mono_variant, tmp_path, scene, 
     ratio = cap[c].mean(axis=(0, 1)) / gt[c].mean(axis=(0, 1))
     np.testing.assert_allclose(ratio, 1.0, atol=0.003 if scene == "lcd_pinhole" else 0.02)
     assert abs(rec["gt_radiometric_scale"]["ratio"] - 1.0) > 0.07  # the scale matters for both lenses
+
+
+def test_gt_scale_is_measured_on_the_display_when_it_misses_the_film_centre(mono_variant):
+    """Display moved to (+300, +180) mm: its edge passes ~0.04 mm from the film centre, so the flat field is
+    taken around the image of the visible panel part's centre (upright: film x, y > 0); the ideal
+    lens against the ideal GT lens gives 1 there (the GT lens sits 0.5 mm further from the display: 4e-4)."""
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_ideal.xml", {**SMALL, "display_x": "300", "display_y": "180"})
+    s = sess.gt_scale
+    x0, y0 = s["centre_mm"]
+    m = sess.plan.display["magnification"]
+    d = sess.plan.derived  # the visible (culled) rectangle's centre on the display, lens frame
+    assert x0 == pytest.approx(m * d["display_x"], rel=0.01) and y0 == pytest.approx(m * d["display_y"], rel=0.01)
+    assert x0 > 5.0 and y0 > 3.0  # well away from the film centre, which the panel does not cover
+    assert s["ratio"] == pytest.approx(1.0, abs=1e-3)
