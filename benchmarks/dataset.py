@@ -3,13 +3,15 @@
     python benchmarks/dataset.py                       # trace, 96x64, 16 spp, 12 samples per run
     python benchmarks/dataset.py --method fast --resolution 192x128 --samples 12
 
-Three runs of the same config into fresh folders, side by side in one process:
+After a discarded warm-up run (drjit's on-disk kernel cache), runs of the same config into fresh
+folders, side by side in one process:
 
-1. ``workers=1`` (serial, in this process) and 2. ``workers=2`` (process pool) with the chosen
-   method (default: the real simulator, ``trace``): samples/hour from the wall time (including
-   planning, pool start-up and scene loads) and in steady state (from the per-sample times), and the
-   2/1 ratio. The two manifests are also compared (they must be identical minus timings).
-3. ``workers=1`` with the closed-form ``analytic`` renderer: its render is milliseconds, so the
+1. ``workers=1`` (serial, in this process; Mitsuba uses all cores), ``workers=1`` with one render
+   thread, and ``workers=2`` (process pool, one render thread each) with the chosen method
+   (default: the real simulator, ``trace``): samples/hour from the wall time (including planning,
+   pool start-up and scene loads) and in steady state (from the per-sample times), and the 2/1
+   ratios. The manifests of 1 and 2 workers are compared (records exactly; image bits).
+2. ``workers=1`` with the closed-form ``analytic`` renderer: its render is milliseconds, so the
    job's own per-sample cost (source decode and crop, checksums, fsync, rename, manifest append)
    shows in absolute milliseconds.
 
@@ -51,9 +53,10 @@ def _config(method: str, resolution: str, spp: int) -> dict:
             "render": render, "variations": variations}
 
 
-def _run(cfg: dict, out: Path, workers: int, samples: int) -> dict:
+def _run(cfg: dict, out: Path, workers: int, samples: int, threads: int | None = None) -> dict:
     t0 = time.perf_counter()
-    s = generate(config_from_dict(cfg), out=out, workers=workers, limit=samples, progress=False, base=REPO)
+    s = generate(config_from_dict(cfg), out=out, workers=workers, limit=samples, progress=False, base=REPO,
+                 threads=threads)
     wall = time.perf_counter() - t0
     if s.fatal or s.run_failed:
         raise SystemExit(f"benchmark run failed: {s.fatal or s.failures}")
@@ -63,7 +66,8 @@ def _run(cfg: dict, out: Path, workers: int, samples: int) -> dict:
     total = s.sample_s + s.commit_s
     per_sample_s = total / n
     return {
-        "workers": workers, "samples": n, "wall_s": wall,
+        "workers": workers, "render_threads_per_worker": threads or ("all" if workers == 1 else os.cpu_count() // workers),
+        "samples": n, "wall_s": wall,
         "samples_per_hour_wall": 3600.0 * n / wall,
         "samples_per_hour_steady": 3600.0 * workers / ((total - s.load_s) / n),
         "mean_sample_s": per_sample_s, "mean_render_s": s.render_s / n,
@@ -93,9 +97,12 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-dataset-"))
     try:
         cfg = _config(args.method, args.resolution, args.spp)
+        # warm-up (discarded): drjit caches compiled kernels on disk, so the first run alone would compile
+        _run(cfg, tmp / "warmup", 1, 2)
         load_before = os.getloadavg()
         one = _run(cfg, tmp / "w1", 1, args.samples)
         two = _run(cfg, tmp / "w2", 2, args.samples)
+        one_t1 = _run(cfg, tmp / "w1t1", 1, args.samples, threads=1)    # worker scaling at 1 render thread each
         m1, m2 = ({k: comparable_record(v) for k, v in latest_records(read_manifest(tmp / w / "manifest.jsonl")[0]).items()}
                   for w in ("w1", "w2"))
         strip = lambda r: {k: v for k, v in r.items() if k not in ("files", "data_sha256", "mc_rel_error")}  # noqa: E731
@@ -115,20 +122,25 @@ def main(argv=None) -> int:
         "workers_1": one, "workers_2": two,
         "scaling_2_over_1_wall": two["samples_per_hour_wall"] / one["samples_per_hour_wall"],
         "scaling_2_over_1_steady": two["samples_per_hour_steady"] / one["samples_per_hour_steady"],
+        "workers_1_threads_1": one_t1,
+        "scaling_2x1thread_over_1x1thread_wall": two["samples_per_hour_wall"] / one_t1["samples_per_hour_wall"],
+        "scaling_2x1thread_over_1x1thread_steady": two["samples_per_hour_steady"] / one_t1["samples_per_hour_steady"],
         "manifests_identical_1_vs_2_workers": same,
         "analytic_job_overhead": job_only,
     }
     io.write_json(args.out, result)
     print(f"{args.method} {args.resolution} {args.spp} spp, {args.samples} samples per run, {os.cpu_count()} cores "
           f"(load avg {load_before[0]:.1f} -> {load_after[0]:.1f})")
-    for r in (one, two):
-        print(f"  {r['workers']} worker(s): {r['samples_per_hour_wall']:.0f} samples/h wall, "
+    for r in (one, one_t1, two):
+        print(f"  {r['workers']} worker(s) x {r['render_threads_per_worker']} thread(s): {r['samples_per_hour_wall']:.0f} samples/h wall, "
               f"{r['samples_per_hour_steady']:.0f} steady; sample {r['mean_sample_s']:.2f} s (render {r['mean_render_s']:.2f} s); "
               f"overhead {100 * r['overhead_fraction_incl_load']:.1f} % incl. {r['scene_loads']} scene load(s) "
               f"({r['scene_load_s_total']:.1f} s), {100 * r['overhead_fraction_excl_load']:.2f} % without; "
               f"projected at 100 / 1000 samples per worker: {100 * r['overhead_fraction_projected']['100']:.1f} % / "
               f"{100 * r['overhead_fraction_projected']['1000']:.2f} %")
-    print(f"  scaling 1 -> 2 workers: x{result['scaling_2_over_1_wall']:.2f} (wall), x{result['scaling_2_over_1_steady']:.2f} (steady)")
+    print(f"  scaling 1 -> 2 workers: x{result['scaling_2_over_1_wall']:.2f} (wall), x{result['scaling_2_over_1_steady']:.2f} "
+          f"(steady) against 1 worker with all threads; x{result['scaling_2x1thread_over_1x1thread_wall']:.2f} (wall), "
+          f"x{result['scaling_2x1thread_over_1x1thread_steady']:.2f} (steady) against 1 worker x 1 thread")
     print(f"  1 vs 2 workers: records identical (minus timings and checksums): {same['records_except_files']}; "
           f"samples with bitwise-identical image files: {100 * same['image_files_bitwise_fraction']:.0f} %")
     print(f"  job overhead per sample (analytic renderer): {job_only['overhead_ms_per_sample_excl_load']:.1f} ms "

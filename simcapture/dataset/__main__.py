@@ -24,6 +24,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--workers", type=int, help="worker processes / Ray actors (default: one per core)")
     g.add_argument("--executor", choices=("pool", "ray"), default="pool")
     g.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    g.add_argument("--threads", type=int, help="render threads per worker (default: cores / workers; Ray: 1)")
     g.add_argument("--retry-failed", action="store_true", help="render failed samples again")
     g.add_argument("--limit", type=int, help="render at most this many unfinished samples")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -51,7 +52,7 @@ def main(argv=None) -> int:
 
             summary = generate(args.config, out=args.out, workers=args.workers, executor=args.executor,
                                address=args.address, retry_failed=args.retry_failed, limit=args.limit,
-                               progress=not args.no_progress)
+                               progress=not args.no_progress, threads=args.threads)
             print(summary.format())
             return 3 if summary.fatal else 0
         if args.cmd == "status":

@@ -37,14 +37,14 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-def run_serial(tasks: Iterable[dict]) -> Iterator[dict]:
-    init_worker(None)
+def run_serial(tasks: Iterable[dict], threads: int | None = None) -> Iterator[dict]:
+    init_worker(threads)
     for task in tasks:
         yield run_sample(task)
 
 
-def run_pool(tasks: Iterable[dict], workers: int) -> Iterator[dict]:
-    threads = max(1, default_workers() // workers)
+def run_pool(tasks: Iterable[dict], workers: int, threads: int | None = None) -> Iterator[dict]:
+    threads = threads or max(1, default_workers() // workers)
     ctx = multiprocessing.get_context("spawn")
     pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker,
                                        initargs=(threads, os.getpid()))
@@ -70,7 +70,7 @@ def run_pool(tasks: Iterable[dict], workers: int) -> Iterator[dict]:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None) -> Iterator[dict]:
+def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None, threads: int | None = None) -> Iterator[dict]:
     try:
         import ray
     except ImportError:
@@ -86,7 +86,7 @@ def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None) -> 
     try:
         n = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         actor_cls = ray.remote(num_cpus=1)(SampleWorker)
-        actors = [actor_cls.remote(1) for _ in range(n)]
+        actors = [actor_cls.remote(threads or 1) for _ in range(n)]
         it = iter(tasks)
         inflight: dict = {}
         for actor in actors:
@@ -116,13 +116,18 @@ def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None) -> 
 
 
 def run_tasks(tasks: list[dict], *, executor: str = "pool", workers: int | None = None,
-              address: str | None = None) -> Iterator[dict]:
-    """Dispatch to an executor. ``workers=None``: one per core; ``pool`` with 1 worker runs serially."""
+              address: str | None = None, threads: int | None = None) -> Iterator[dict]:
+    """Dispatch to an executor. ``workers=None``: one per core; ``pool`` with 1 worker runs serially.
+
+    ``threads``: render threads per worker (Mitsuba/drjit); default cores // workers for the pool, the
+    library's default (all cores) in serial, 1 per Ray actor."""
     if executor not in EXECUTORS:
         raise ValueError(f"--executor: got {executor!r}, expected one of {list(EXECUTORS)}")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers: got {workers}, expected >= 1")
+    if threads is not None and threads < 1:
+        raise ValueError(f"--threads: got {threads}, expected >= 1")
     if executor == "ray":
-        return run_ray(tasks, workers, address)
+        return run_ray(tasks, workers, address, threads)
     n = workers or default_workers()
-    return run_serial(tasks) if n == 1 else run_pool(tasks, n)
+    return run_serial(tasks, threads) if n == 1 else run_pool(tasks, n, threads)

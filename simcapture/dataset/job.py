@@ -275,7 +275,8 @@ def _dataset_state(specs: list[SampleSpec], latest: dict, samples_dir: Path, sum
 
 def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = None, workers: int | None = None,
              executor: str = "pool", address: str | None = None, retry_failed: bool = False,
-             limit: int | None = None, progress: bool = True, base: str | Path = ".") -> JobSummary:
+             limit: int | None = None, progress: bool = True, base: str | Path = ".",
+             threads: int | None = None) -> JobSummary:
     """Run (or resume) a dataset job. Returns the :class:`JobSummary`; ``summary.fatal`` is set when an
     output error stopped it (the manifest is consistent and a rerun resumes).
 
@@ -292,6 +293,8 @@ def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = Non
         Render samples whose last record is ``failed`` again.
     limit
         Render at most this many of the unfinished samples (in plan order).
+    threads
+        Render threads per worker (see :func:`simcapture.dataset.executors.run_tasks`).
     """
     t0 = time.perf_counter()
     config_text = None
@@ -307,7 +310,7 @@ def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = Non
     info = prepare_output(cfg, out, config_text, specs)
     with _exclusive(out):
         return _run(cfg, out, info, specs, workers=workers, executor=executor, address=address,
-                    retry_failed=retry_failed, limit=limit, progress=progress, t0=t0)
+                    retry_failed=retry_failed, limit=limit, progress=progress, t0=t0, threads=threads)
 
 
 @contextlib.contextmanager
@@ -327,7 +330,8 @@ def _exclusive(out: Path):
         fh.close()
 
 
-def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, limit, progress, t0) -> JobSummary:
+def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, limit, progress, t0,
+         threads=None) -> JobSummary:
     samples_dir = out / "samples"
     _clean_tmp(samples_dir)
     records, _ = read_manifest(out / MANIFEST_NAME)
@@ -347,7 +351,8 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
         manifest = Manifest(out / MANIFEST_NAME)
     except OSError as exc:
         raise fatal_output_error(exc, f"cannot open {out / MANIFEST_NAME}") from None
-    results = run_tasks([spec_task(s, samples_dir) for s in todo], executor=executor, workers=workers, address=address)
+    results = run_tasks([spec_task(s, samples_dir) for s in todo], executor=executor, workers=workers, address=address,
+                        threads=threads)
     try:
         with manifest, closing(results):
             for result in results:
