@@ -124,8 +124,11 @@ def write_exr(path: str | os.PathLike, data: np.ndarray | Mapping[str, np.ndarra
         hdr[str(k)] = str(v)
     path = Path(path)
     with atomic_path(path) as tmp:
-        with OpenEXR.File(hdr, channels) as f:
-            f.write(str(tmp))
+        try:
+            with OpenEXR.File(hdr, channels) as f:
+                f.write(str(tmp))
+        except RuntimeError as exc:  # OpenEXR reports ENOSPC/EIO as a bare RuntimeError
+            raise OutputError(f"cannot write EXR file {str(path)!r}: {exc}") from None
     return path
 
 

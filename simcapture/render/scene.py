@@ -573,9 +573,11 @@ class RenderScene:
             ray, weight = sensor.sample_ray(0.0, sampler.next_1d(), pos, ap)
             L, valid, _ = self.integrator.sample(self.scene, sampler, mi.RayDifferential3f(ray), None, mi.Bool(True))
             val = (weight * L)[0]
-            acc = dr.zeros(mi.Float, len(px))
-            dr.scatter_reduce(dr.ReduceOp.Add, acc, val, dr.repeat(dr.arange(mi.UInt32, len(px)), int(spp)))
-            out[px] = np.array(acc, dtype=np.float64) / int(spp)
+            # Per-pixel mean in float64 on the host, not with an atomic scatter_reduce: the order of
+            # atomic float adds depends on thread scheduling when one pixel's samples span several
+            # threads' blocks (the flat-field measurement: ~32k spp on 4 pixels), which made the GT
+            # scale differ in the 7th digit between processes. Samples of a pixel are contiguous.
+            out[px] = np.asarray(val, dtype=np.float64).reshape(len(px), int(spp)).mean(axis=1)
         return out.reshape(H, W)
 
     def flat_field_ratio(self, radius_mm: float = 1.0, samples: int = 1 << 19, batches: int = 4,

@@ -48,29 +48,11 @@ def _comparable(out):
     return {k: comparable_record(v) for k, v in sorted(latest_records(read_manifest(out / "manifest.jsonl")[0]).items())}
 
 
-#: Mitsuba's LLVM backend accumulates film samples with multithreaded atomic adds, so a trace is
-#: reproducible only to float32 rounding when threads interleave differently (e.g. the render stage's
-#: high-spp flat-field pass at session load). The job's part (plan, seeds, params, splits, crops,
-#: records) must match exactly; trace images to this relative tolerance (bitwise in most runs).
-TRACE_RTOL = 1e-5
-
-
 def assert_same_trace_dataset(out_a, out_b) -> None:
-    """Records equal except the files' checksums; images equal to TRACE_RTOL (exactly where bitwise)."""
+    """Records identical, file checksums included (the renderer's per-pixel sums are deterministic:
+    float64 on the host, no atomic float adds), apart from timings."""
     a, b = _comparable(out_a), _comparable(out_b)
-    strip = lambda r: {k: v for k, v in r.items() if k not in ("files", "data_sha256", "mc_rel_error")}  # noqa: E731
-    assert {k: strip(r) for k, r in a.items()} == {k: strip(r) for k, r in b.items()}, _diff(a, b)
-    for sid, ra in a.items():
-        assert ra["mc_rel_error"] == pytest.approx(b[sid]["mc_rel_error"], rel=1e-3)
-        if ra["data_sha256"] == b[sid]["data_sha256"]:
-            continue
-        assert set(ra["files"]) == set(b[sid]["files"])
-        for name in ra["files"]:
-            if name.endswith(".exr"):
-                ca, cb = io.read_exr(out_a / "samples" / sid / name), io.read_exr(out_b / "samples" / sid / name)
-                for ch in ca:
-                    np.testing.assert_allclose(ca[ch], cb[ch], rtol=TRACE_RTOL, atol=TRACE_RTOL * float(np.abs(ca[ch]).max()),
-                                               err_msg=f"{sid}/{name}:{ch}\n" + _diff(a, b, out_a, out_b))
+    assert a == b, _diff(a, b, out_a, out_b)
 
 
 def test_trace_dataset_serial_vs_pool_identical(tmp_path, image_dir):
