@@ -23,7 +23,6 @@ that fit and the measured seconds per spp. Ratios are printed with and without t
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from pathlib import Path
 
