@@ -20,6 +20,8 @@ Example (``configs/dataset/tiny.toml`` is a complete one)::
     film_width_px = 48
     film_height_px = 32
     defines = {}                # any further scene defines (strings), passed to every session
+    psf = true                  # write OUT/psf (per-channel PSF map for recon) for refractive (thin-plate)
+                                # lenses of trace/fast jobs (simcapture.dataset.psf_export)
 
     [sensor]
     exposure_s = 0.0333
@@ -120,6 +122,7 @@ class RenderConfig:
     film_width_px: int = 48
     film_height_px: int = 32
     defines: dict[str, str] = field(default_factory=dict)
+    psf: bool = True
 
     def validate(self) -> None:
         if self.method not in RENDER_METHODS:
@@ -285,6 +288,9 @@ def content_dict(cfg: DatasetConfig) -> dict:
     out = {f.name: {k: _plain(v) for k, v in dataclasses.asdict(getattr(cfg, f.name)).items()}
            for f in dataclasses.fields(cfg)}
     out["job"].pop("output")
+    if out["render"].get("psf") is True:
+        # the default: left out, so datasets made before the key existed keep their content hash
+        out["render"].pop("psf")
     return out
 
 

@@ -85,6 +85,13 @@ def verify(out: str | Path) -> VerifyReport:
             sha = _sha256(path)
             if sha != f["sha256"]:
                 rep.problems.append(f"{rel}: sha256 {sha} does not match the manifest's {f['sha256']}")
+    from .psf_export import PSF_TMP_PREFIX, verify_psf
+
+    n_psf, psf_problems = verify_psf(out)
+    rep.checked_files += n_psf
+    rep.problems.extend(psf_problems)
+    for p in sorted(out.glob(f"{PSF_TMP_PREFIX}*")):
+        rep.notes.append(f"leftover temporary PSF folder {p.relative_to(out)} (removed by the next generate)")
     if samples.is_dir():
         for p in sorted(samples.iterdir()):
             if p.name.startswith(TMP_PREFIX):

@@ -71,6 +71,8 @@ class JobSummary:
     executor: str = ""
     fatal: str | None = None
     failures: list = field(default_factory=list)   # (sample_id, reason) of this run
+    psf: list = field(default_factory=list)        # PSF maps written or reused (simcapture.dataset.psf_export)
+    psf_error: str | None = None                   # why a PSF map could not be made (the samples go on)
 
     @property
     def samples_per_hour(self) -> float:
@@ -95,6 +97,15 @@ class JobSummary:
             lines.append(f"  failed {sid}: {reason}")
         if len(self.failures) > 10:
             lines.append(f"  ... and {len(self.failures) - 10} more failures (see the manifest)")
+        for p in self.psf:
+            if p.get("folder"):
+                rec = p.get("record") or {}
+                lines.append(f"psf map {p['folder']} ({'reused' if p.get('reused') else 'written'}): captured energy "
+                             f">= {rec.get('captured_energy_min', float('nan')):.4f} in {rec.get('half_px', 0) * 2 + 1} px kernels")
+            else:
+                lines.append(f"psf map skipped: {p.get('skipped')}")
+        if self.psf_error:
+            lines.append(f"psf map FAILED: {self.psf_error}")
         if self.fatal:
             lines.append(f"STOPPED: {self.fatal}")
         return "\n".join(lines)
@@ -339,6 +350,21 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
     todo = [s for s in specs if not sample_finished(latest.get(s.sample_id), samples_dir, retry_failed)]
     serial = executor == "pool" and workers == 1
     summary = JobSummary(out=str(out), skipped=len(specs) - len(todo), executor="serial" if serial else executor)
+    if cfg.render.psf and cfg.render.method in ("trace", "fast"):
+        # once per lens/scene configuration, in the driver (seeded): the same bytes for any executor
+        from .psf_export import export_psf_maps
+
+        try:
+            summary.psf = export_psf_maps(out, specs)
+        except OSError as exc:
+            if is_fatal_output_error(exc):
+                summary.fatal = str(fatal_output_error(exc, f"cannot write the PSF map into {out}"))
+                summary.wall_s = time.perf_counter() - t0
+                _dataset_state(specs, latest, samples_dir, summary)
+                return summary
+            summary.psf_error = f"{type(exc).__name__}: {exc}"
+        except Exception as exc:      # a lens the map cannot be traced for: report it, render the samples
+            summary.psf_error = f"{type(exc).__name__}: {exc}"
     if limit is not None:
         todo = todo[:max(0, limit)]
     by_id = {s.sample_id: s for s in todo}
