@@ -60,7 +60,7 @@ class PSFExportSettings:
     seed : RNG seed of the trace.
     """
 
-    n_fields: int = 6
+    n_fields: int = 8
     rays_per_psf: int = 32768
     support_energy: float = 0.999
     space: str = "capture_rgb"

@@ -57,7 +57,7 @@ def test_job_writes_psf_map_with_record(dataset):
     assert summary.done == 4
     folder = out / "psf"
     rec = json.loads((folder / PSF_RECORD).read_text())
-    assert set(rec["files"]) == {"psf_map.json"} | {f"psf_{k:02d}.exr" for k in range(6)}
+    assert set(rec["files"]) == {"psf_map.json"} | {f"psf_{k:02d}.exr" for k in range(8)}
     assert rec["configuration"]["lens"] == LENS and rec["space"] == "capture_rgb"
     m = read_psf_map(out)
     # the capture grid: 36x24, optical centre at the film centre, radii up to the corner
@@ -68,7 +68,7 @@ def test_job_writes_psf_map_with_record(dataset):
     # the kernel: as large as recon's reflect padding allows (2R + 1 < 24); the tail beyond is reported
     assert m.psfs.shape[-1] == 23
     ce = np.asarray(rec["captured_energy"])
-    assert ce.shape == (6, 3) and np.all(ce > 0.9) and np.all(ce <= 1.0 + 1e-9)
+    assert ce.shape == (8, 3) and np.all(ce > 0.9) and np.all(ce <= 1.0 + 1e-9)
     # on axis the thin plate's PSF is centred (rotational symmetry): centroid within 0.5 px of (h//2, w//2)
     psf = m.psfs[0]
     c = psf.shape[-1] // 2
