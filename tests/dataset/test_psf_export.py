@@ -138,3 +138,33 @@ def test_recon_eval_baselines_run_on_the_job_output(dataset):
     assert res, "recon.eval wrote no tables"
     text = " ".join(p.read_text() for p in res)
     assert "wiener" in text and "tv" in text
+
+
+def test_several_lens_configurations_get_one_map_each(tmp_path, image_dir):
+    """Two lenses: OUT/psf/<scene>-<lens>-<hash>/ each (no top-level map: it would be wrong for one of them);
+    verify checks both; the folded and the unfolded 3 mm lens give different PSFs."""
+    cfg = write_config(tmp_path / "two.toml", sources=[str(image_dir)], out=str(tmp_path / "two"), method="trace",
+                       width=36, height=24, spp=1, lens=f'{LENS}", "peng2019_3mm', variations=False,
+                       extra_defines={"bands": "450:650:3"}, scenes=[str(ROOT / "scenes" / "lcd.xml")])
+    s = job.generate(cfg, workers=1, progress=False, base=ROOT, limit=0)
+    assert s.psf_error is None and len(s.psf) == 2
+    folders = sorted(Path(p["folder"]) for p in s.psf)
+    assert [f.parent.name for f in folders] == ["psf", "psf"] and folders[0] != folders[1]
+    assert not (tmp_path / "two" / "psf" / "psf_map.json").exists()
+    maps = [read_psf_map_dir(f) for f in folders]
+    peaks = [m.psfs[:, :, m.psfs.shape[2] // 2, m.psfs.shape[3] // 2] for m in maps]
+    assert np.abs(peaks[0] - peaks[1]).max() > 1e-2
+    rep = verify(tmp_path / "two")
+    assert rep.ok and rep.checked_files == 2 * 9
+
+
+def read_psf_map_dir(folder: Path):
+    """recon.psfmap.read_psf_map reads ROOT/psf; a configuration folder is read through a link."""
+    from recon.psfmap import read_psf_map
+
+    link_root = folder.parent.parent / f".read-{folder.name}"
+    link_root.mkdir(exist_ok=True)
+    link = link_root / "psf"
+    if not link.exists():
+        link.symlink_to(folder, target_is_directory=True)
+    return read_psf_map(link_root)
