@@ -23,10 +23,11 @@ resampling blur). ``P`` (and hence the relative illumination) is kept separately
 **distortion** ``g(h)``: the film radius of the PSF's reference point (the chief ray by default;
 any smooth reference works, because the kernels are stored relative to it).
 
-The aberration-free ``ideal`` lens (a tangent map) violates the sine condition and so does not
-conserve étendue: object-side power and film-side radiance transport disagree by
-``(cos θ'/cos θ)⁴`` per ray (6.6 % on axis at f/1.9). The traced path transports radiance from the
-film, so for ``kind == "ideal"`` each ray carries that factor and both paths agree.
+The aberration-free ``ideal`` lens (a tangent map) violates the sine condition, so object-side
+power and film-side radiance transport would disagree by ``(cos θ'/cos θ)⁴`` per ray (6.6 % on
+axis at f/1.9). The traced path (``filmplane``'s ideal mode) takes its radiometry from the object
+side (power conserving: E/L = π sin²θ_o / m²), which is what this forward trace computes as is, so
+no per-ray factor is applied and both paths agree.
 
 The film irradiance of an extended display then is (see :mod:`simcapture.psf.fast`)
 
@@ -430,7 +431,6 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     n_fallback = 0
     if reference not in ("chief", "centroid"):
         raise ValueError(f"reference must be 'chief' or 'centroid', got {reference!r}")
-    ideal = getattr(lens, "kind", "refractive") == "ideal"
     stop = getattr(lens, "stop", None)
     z_stop = float(stop.z_mm) if stop is not None else 0.0
     chief_dirs = np.stack([-fields, np.zeros(nf), np.full(nf, z_stop + object_distance_mm)], axis=1)
@@ -467,11 +467,6 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
             fx = np.where(ok, pos[:, 0] + tt * dirs[:, 0], 0.0)
             fy = np.where(ok, pos[:, 1] + tt * dirs[:, 1], 0.0)
             w = np.where(ok, tw * cos2 / rho**2 * (math.pi * radius**2 / n), 0.0)
-            if ideal:
-                # the ideal (tangent-map) lens breaks the sine condition, so it does not conserve
-                # etendue; the traced path transports radiance on the film side: weight each ray
-                # by (cos theta_film / cos theta_display)^4 so both compute the same irradiance
-                w = w * (np.abs(dz) / d[:, 2]) ** 4
             # reference point of each PSF: the chief ray (to the stop centre), smooth in h
             ch = (chief_tracer or trace)(lens, np.stack([fields, np.zeros(nf), np.full(nf, -object_distance_mm)], axis=1),
                        chief_dirs, float(lam[b]))
@@ -522,7 +517,7 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     info = {"rays_per_psf": n, "entrance_radius_mm": radius, "entrance_z_mm": entrance_z_mm,
             "trace_time_s": trace_s, "total_time_s": time.perf_counter() - t0, "seed": seed,
             "rays_traced": int(n * nf * nb), "reference": reference, "reference_fallbacks": n_fallback,
-            "centroid_heights_mm": centroid_h.tolist(), "etendue_correction": "ideal lens" if ideal else None}
+            "centroid_heights_mm": centroid_h.tolist()}
     return PSFMap(lens_name=str(getattr(lens, "name", "lens")), sensor_z_mm=float(sensor_z_mm),
                   object_distance_mm=float(object_distance_mm), wavelengths_nm=lam, field_heights_mm=h,
                   image_heights_mm=image_h, axial_magnification=mag0, throughput_sr=thr,

@@ -278,12 +278,6 @@ def ideal_fast(ideal):
     return _fast(ideal, FastSettings(rays_per_psf=4096, n_rings=4))  # (E white (B, H, W), renderer)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "simcapture/psf/maps.py compute_psf_map (`if ideal:` block, ~line 470) still weights each ray of the "
-    "ideal lens by (cos θ_film / cos θ_display)^4 (film-side radiance transport), but since commit 62385d9 "
-    "camera/filmplane.py's ideal mode uses object-side radiometry (π sin²θ_o/m², power conserving). "
-    "Fast/trace flat field = 0.938 (expected 1.000): the correction must go (and the psf test "
-    "test_ideal_lens_matches_film_side_radiance_transport be changed to π R²/s² · o²/(o²+R²))."))
 def test_fast_matches_trace_flat_field_ideal(ideal, ideal_white, ideal_fast):
     _, _, E_tr = ideal_white
     rows, cols = CENTRE
@@ -291,10 +285,6 @@ def test_fast_matches_trace_flat_field_ideal(ideal, ideal_white, ideal_fast):
     assert ratio == pytest.approx(1.0, abs=0.01)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "same cause as test_fast_matches_trace_flat_field_ideal: the (cos θ'/cos θ)^4 etendue weight in "
-    "psf/maps.py varies with field, so the fast path's ideal-lens relative illumination at θ ≈ 12° is "
-    "0.8 % brighter than cos⁴ (and than the trace)."))
 def test_fast_relative_illumination_ideal_is_cos4(ideal, ideal_fast):
     p = ideal.params
     _, s = ideal_axis_E_over_L(44.0, p.display_distance_mm, 23.5)

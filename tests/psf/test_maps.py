@@ -88,8 +88,9 @@ def test_impossible_inputs_raise(thin_lens):
         compute_psf_map(dead, sensor_z_mm=s, field_heights_mm=[1.0], **{**kw, "tracer": dead.trace})
 
 
-def test_ideal_lens_matches_film_side_radiance_transport():
-    """The ideal (tangent-map) lens: E/L on axis is the film-side projected solid angle of its disc."""
+def test_ideal_lens_conserves_object_side_power():
+    """The ideal (tangent-map) lens: E/L on axis is the object-side projected solid angle of its disc
+    over the area magnification, pi sin^2(theta_o) / m^2 (what filmplane's ideal mode renders)."""
     from simcapture.optics import get_lens
     from simcapture.optics.paraxial import paraxial_image
     lens = get_lens("ideal")
@@ -97,7 +98,7 @@ def test_ideal_lens_matches_film_side_radiance_transport():
     m = compute_psf_map(lens, sensor_z_mm=s, object_distance_mm=D, field_heights_mm=[300.0],
                         wavelengths_nm=[550.0], rays_per_psf=16384)
     a = 0.5 * lens.stop.diameter_mm
-    assert m.irradiance_per_radiance_sr(0, 0.0) == pytest.approx(math.pi * a**2 / (a**2 + s**2), rel=1e-3)
-    assert m.info["etendue_correction"] == "ideal lens"
+    sin2_obj, mag = a**2 / (a**2 + D**2), s / D
+    assert m.irradiance_per_radiance_sr(0, 0.0) == pytest.approx(math.pi * sin2_obj / mag**2, rel=1e-3)
     # the chief-ray reference: distortion-free, exact magnification
     assert m.image_heights_mm[0, 1] == pytest.approx(300.0 * s / D, rel=1e-9)
