@@ -25,6 +25,7 @@ __all__ = [
     "OutputError",
     "atomic_path",
     "ensure_writable_dir",
+    "fsync_dir",
     "write_exr",
     "read_exr",
     "write_png",
@@ -57,6 +58,15 @@ def ensure_writable_dir(path: str | os.PathLike) -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise OutputError(f"output folder {str(path)!r} is not writable (check its permissions)")
     return path
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """Flush a folder's entries (renames into it) to disk, so a rename survives a power cut."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager

@@ -35,7 +35,7 @@ from simcapture import io
 
 from .config import ConfigError, DatasetConfig, content_dict, content_sha256, load_config
 from .executors import WorkerCrashed, default_workers, run_tasks
-from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, latest_records, read_manifest
+from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, files_have_recorded_sizes, latest_records, read_manifest
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
 from .worker import TMP_PREFIX, FatalOutputError, RendererSetupError, fatal_output_error, data_digest, is_fatal_output_error
@@ -198,13 +198,7 @@ def sample_finished(rec: dict | None, samples_dir: Path, retry_failed: bool = Fa
     if rec.get("status") != "done":
         return False
     folder = samples_dir / rec["sample_id"]
-    for name, f in rec.get("files", {}).items():
-        try:
-            if (folder / name).stat().st_size != f["bytes"]:
-                return False
-        except OSError:
-            return False
-    return bool(rec.get("files"))
+    return files_have_recorded_sizes(folder, rec.get("files", {}))
 
 
 def disk_usage_bytes(folder: Path) -> int:
@@ -214,14 +208,6 @@ def disk_usage_bytes(folder: Path) -> int:
             with contextlib.suppress(OSError):
                 total += os.lstat(os.path.join(root, name)).st_size
     return total
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _clean_tmp(samples_dir: Path) -> int:
@@ -249,12 +235,12 @@ def _commit_files(result: dict, samples_dir: Path) -> None:
         for name in result["files"]:
             with open(tmp / name, "rb") as fh:
                 os.fsync(fh.fileno())
-    _fsync_dir(tmp)
+    io.fsync_dir(tmp)
     final = samples_dir / sid
     if final.exists():
         shutil.rmtree(final)   # a folder without a done record: a previous, unrecorded attempt
     os.rename(tmp, final)
-    _fsync_dir(samples_dir)
+    io.fsync_dir(samples_dir)
 
 
 def _record(spec: SampleSpec, result: dict, config_sha: str) -> dict:

@@ -24,7 +24,7 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["MANIFEST_NAME", "SCHEMA_VERSION", "TIMING_KEYS", "Manifest", "read_manifest", "latest_records",
+__all__ = ["files_have_recorded_sizes", "MANIFEST_NAME", "SCHEMA_VERSION", "TIMING_KEYS", "Manifest", "read_manifest", "latest_records",
            "comparable_record"]
 
 MANIFEST_NAME = "manifest.jsonl"
@@ -127,3 +127,15 @@ def comparable_record(record: dict) -> dict:
     if "files" in out:
         out["files"] = {n: f for n, f in out["files"].items() if not n.endswith(".json")}
     return out
+
+
+def files_have_recorded_sizes(folder: Path, files: dict) -> bool:
+    """Whether every file of a record exists in ``folder`` with its recorded size (a quick check on
+    resume; ``verify`` re-hashes). An empty file list is never complete."""
+    for name, f in files.items():
+        try:
+            if (Path(folder) / name).stat().st_size != f["bytes"]:
+                return False
+        except OSError:
+            return False
+    return bool(files)

@@ -40,6 +40,8 @@ import numpy as np
 
 from simcapture import io
 
+from .manifest import files_have_recorded_sizes
+
 __all__ = ["PSF_DIR", "PSF_RECORD", "PSF_TMP_PREFIX", "PSFExportSettings", "psf_configurations", "build_psf_map",
            "export_psf_maps", "psf_records", "verify_psf"]
 
@@ -150,21 +152,7 @@ def _reusable(folder: Path, inputs_sha: str) -> bool:
         return False
     if rec.get("inputs_sha256") != inputs_sha:
         return False
-    for name, f in rec.get("files", {}).items():
-        try:
-            if (folder / name).stat().st_size != f["bytes"]:
-                return False
-        except OSError:
-            return False
-    return bool(rec.get("files"))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    return files_have_recorded_sizes(folder, rec.get("files", {}))
 
 
 def export_psf_maps(out: Path, specs, settings: PSFExportSettings = PSFExportSettings(), *, log=None) -> list[dict]:
@@ -213,12 +201,12 @@ def export_psf_maps(out: Path, specs, settings: PSFExportSettings = PSFExportSet
                       "time_s": time.perf_counter() - t0,
                       "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")}
             io.write_json(tmp / PSF_RECORD, record)
-            _fsync_dir(tmp)
+            io.fsync_dir(tmp)
             if folder.exists():
                 shutil.rmtree(folder)      # an older map (other inputs, or incomplete): replaced
             folder.parent.mkdir(parents=True, exist_ok=True)
             os.rename(tmp, folder)
-            _fsync_dir(folder.parent)
+            io.fsync_dir(folder.parent)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
