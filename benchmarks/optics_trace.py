@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from simcapture.io import write_json  # noqa: E402
 from simcapture.optics import get_lens  # noqa: E402
 from simcapture.optics.focus import field_rays  # noqa: E402
+from simcapture.optics.oracle import to_optiland  # noqa: E402
 from simcapture.optics.mesh import tessellate  # noqa: E402
 from simcapture.optics.trace import trace_rays  # noqa: E402
 
@@ -43,27 +44,6 @@ def best_of(fn, repeats):
     return best, out
 
 
-def optiland_optic(lens, gap):
-    import optiland.backend as be
-    from optiland import optic
-    from optiland.materials import IdealMaterial
-
-    op = optic.Optic()
-    op.surfaces.add(index=0, radius=be.inf, thickness=1200.0)
-    for i, s in enumerate(lens.surfaces):
-        g = s.geometry
-        nxt = lens.surfaces[i + 1].z_vertex_mm - s.z_vertex_mm if i + 1 < len(lens.surfaces) else gap
-        op.surfaces.add(index=i + 1, surface_type="even_asphere", radius=g.radius_mm, conic=g.conic,
-                        coefficients=[0.0, *g.aspheric], thickness=nxt,
-                        material=IdealMaterial(float(s.material_after.n(LAM))), is_stop=(i == 0))
-    op.surfaces.add(index=len(lens.surfaces) + 1)
-    op.set_aperture(aperture_type="EPD", value=lens.stop.diameter_mm)
-    op.fields.set_type(field_type="angle")
-    op.fields.add(y=0)
-    op.wavelengths.add(value=LAM / 1000, is_primary=True)
-    return op
-
-
 def bench_trace(n_rays, repeats):
     from optiland.rays import RealRays
 
@@ -72,7 +52,7 @@ def bench_trace(n_rays, repeats):
     gap = 38.0
     z_img = lens.last_vertex_z_mm + gap
     t_ours, (res, alive) = best_of(lambda: (lambda r: (r.at_z(z_img), r.alive))(trace_rays(lens, o, d, LAM)), repeats)
-    op = optiland_optic(lens, gap)
+    op = to_optiland(lens, LAM, gap, object_distance_mm=1200.0)
 
     def run_optiland():
         rays = RealRays(o[:, 0].copy(), o[:, 1].copy(), o[:, 2].copy(), d[:, 0].copy(), d[:, 1].copy(),

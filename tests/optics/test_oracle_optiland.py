@@ -20,6 +20,7 @@ import pytest
 optiland = pytest.importorskip("optiland")
 
 from simcapture.optics import get_lens  # noqa: E402
+from simcapture.optics.oracle import to_optiland  # noqa: E402
 from simcapture.optics.paraxial import paraxial  # noqa: E402
 from simcapture.optics.trace import trace_rays  # noqa: E402
 
@@ -34,25 +35,7 @@ CASES = [("peng2019_3mm", _3MM), ("peng2019_10mm", _10MM), ("peng2019_10mm", {"o
 
 
 def optiland_model(lens, lam_nm, image_gap_mm, fields_deg=(0.0, 20.0)):
-    import optiland.backend as be
-    from optiland import optic
-    from optiland.materials import IdealMaterial
-
-    op = optic.Optic()
-    op.surfaces.add(index=0, radius=be.inf, thickness=be.inf)
-    for i, s in enumerate(lens.surfaces):
-        g = s.geometry
-        nxt = lens.surfaces[i + 1].z_vertex_mm - s.z_vertex_mm if i + 1 < len(lens.surfaces) else image_gap_mm
-        op.surfaces.add(index=i + 1, surface_type="even_asphere", radius=g.radius_mm, conic=g.conic,
-                        coefficients=[0.0, *g.aspheric], thickness=nxt,
-                        material=IdealMaterial(float(s.material_after.n(lam_nm))), is_stop=(i == 0))
-    op.surfaces.add(index=len(lens.surfaces) + 1)
-    op.set_aperture(aperture_type="EPD", value=lens.stop.diameter_mm)
-    op.fields.set_type(field_type="angle")
-    for f in fields_deg:
-        op.fields.add(y=f)
-    op.wavelengths.add(value=lam_nm / 1000, is_primary=True)
-    return op
+    return to_optiland(lens, lam_nm, image_gap_mm, fields_deg=fields_deg)
 
 
 @pytest.fixture(autouse=True)
