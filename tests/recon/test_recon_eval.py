@@ -3,6 +3,7 @@
 import csv
 import json
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -97,9 +98,14 @@ def test_viewer_hover_in_headless_chromium(evaluated, tmp_path):
         seen = {}
         for name, fx in (("capture", 0.15), ("recon", 0.5), ("gt", 0.85)):
             b.mouse_move(x0 + fx * w, y0 + 0.5 * h)
-            state = b.eval(f"(() => {{ const c = {cell}; const i = c.querySelector('img'); return [c.dataset.showing, "
-                           f"decodeURIComponent(i.getAttribute('src')), i.complete && i.naturalWidth > 0, "
-                           f"c.querySelector('.which').textContent]; }})()")
+            # the swapped-in image loads asynchronously from file://: give it up to 5 s to decode
+            for _ in range(50):
+                state = b.eval(f"(() => {{ const c = {cell}; const i = c.querySelector('img'); return [c.dataset.showing, "
+                               f"decodeURIComponent(i.getAttribute('src')), i.complete && i.naturalWidth > 0, "
+                               f"c.querySelector('.which').textContent]; }})()")
+                if state[2]:
+                    break
+                time.sleep(0.1)
             seen[name] = state
             assert state[0] == name and state[2]
         assert seen["capture"][1].startswith("images/capture/") and seen["gt"][1].startswith("images/gt/")
