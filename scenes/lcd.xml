@@ -34,7 +34,8 @@
     <default name="image" value="skimage:astronaut"/>      <!-- file, or skimage:<name> -->
     <default name="lens" value="peng2019_3mm_folded"/>      <!-- simcapture.optics preset -->
     <default name="sensor_z" value="auto"/>                 <!-- film z in mm, or auto (focus solver) -->
-    <default name="focus" value="peak"/>                    <!-- auto focus criterion: peak | rms | paraxial -->
+    <default name="focus" value="auto"/>                    <!-- film distance: auto | scale | field_peak | peak | rms | paraxial -->
+    <default name="focus_scale" value="7294.05"/>           <!-- px at 5.97 um: peak focal length for focus=scale (prototype mean fx, fy) -->
     <default name="focus_wavelength" value="550"/>          <!-- nm -->
     <default name="display" value="asus_pa32uc"/>           <!-- simcapture.display LCD preset -->
     <default name="display_distance" value="1200"/>         <!-- mm from the lens' first vertex -->

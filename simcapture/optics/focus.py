@@ -41,7 +41,7 @@ from .lens import DESIGN_WAVELENGTH_NM, Lens
 from .paraxial import paraxial_image
 from .trace import TraceResult, trace_rays
 
-__all__ = ["FocusResult", "pupil_disk", "field_rays", "trace_field", "spot_points", "rms_spot_radius",
+__all__ = ["FocusResult", "pupil_disk", "random_pupil_disk", "field_rays", "trace_field", "spot_points", "rms_spot_radius",
            "best_focus", "CRITERIA", "DEFAULT_WAVELENGTHS_NM"]
 
 CRITERIA = ("peak", "rms")
@@ -70,10 +70,22 @@ def _sample_plane(lens: Lens) -> tuple[float, float, bool]:
     return s0.z_vertex_mm, 1.05 * max(rs, rmax), False
 
 
-def field_rays(lens: Lens, field_deg: float, object_distance_mm: float, n_pupil: int = 2000):
-    """Origins, directions and the sampled pupil area (mm^2) of rays from one field point."""
+def random_pupil_disk(n: int, seed: int) -> np.ndarray:
+    """(n, 2) independent area-uniform points on the unit disk (seeded). Unlike the sunflower spiral,
+    histograms of their images carry no moire pattern: the PSF-peak estimator uses these."""
+    rng = np.random.default_rng(seed)
+    r = np.sqrt(rng.random(n))
+    a = 2.0 * np.pi * rng.random(n)
+    return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+
+
+def field_rays(lens: Lens, field_deg: float, object_distance_mm: float, n_pupil: int = 2000, *,
+               seed: int | None = None):
+    """Origins, directions and the sampled pupil area (mm^2) of rays from one field point.
+
+    ``seed=None``: deterministic sunflower pupil; an int: seeded independent uniform samples."""
     zp, rp, _ = _sample_plane(lens)
-    uv = pupil_disk(n_pupil) * rp
+    uv = (pupil_disk(n_pupil) if seed is None else random_pupil_disk(n_pupil, seed)) * rp
     th = np.deg2rad(field_deg)
     target = np.column_stack([uv, np.full(n_pupil, zp)])
     if np.isinf(object_distance_mm):
@@ -125,6 +137,7 @@ class FocusResult:
     radius_um: float | None = None
     rms_spot_um: dict = field(default_factory=dict)
     stray_fraction: dict = field(default_factory=dict)
+    details: dict = field(default_factory=dict)
 
     @property
     def back_focus_mm(self) -> float:

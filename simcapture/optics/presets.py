@@ -14,16 +14,21 @@ name                       what
 ``asphere_singlet``        conventional plano-convex N-BK7 asphere, 23.5 mm aperture, f = 44 mm
 ``fresnel_100mm``          conventional diffractive Fresnel lens, f = 100 mm at 550 nm, 8 mm aperture
 ``fresnel_2stack_50mm``    two ``fresnel_100mm`` stacked (f ~ 50 mm), 8 mm aperture
+``peng2019_*_turned``      the four Peng presets turned around (``orientation="scene_asphere"``)
 =========================  ======================================================================
 
-Orientation of the Peng lenses (``orientation=``): ``"scene_asphere"`` (the default) turns the
-table around so that the strongly curved asphere faces the scene and the flat / weak side faces the
-sensor; ``"literal"`` reads Table 1 in the optical-design convention (its "front" surface meets the
-light first: the flat side of the 3 mm design faces the scene). Traced exactly, the literal order
-has large spherical aberration even in the central f/5.4 zone; turned around the lenses are sharp on
-axis in the central zone with a back focus near the ~44 mm the paper's calibration implies
-(``docs``: ../shared/DESIGN.md). So the table most likely lists the surfaces from the sensor side. Surfaces keep their Table-1 names
-("front", "back") in both orientations: with ``scene_asphere`` the table's "back" surface comes first.
+Orientation of the Peng lenses (``orientation=``): ``"literal"`` (the default) reads Table 1 as it
+is listed, in the optical-design convention: its "front" surface meets the light first, so the
+flat side of the 3 mm design faces the scene. ``"scene_asphere"`` turns the table around (the
+strongly curved asphere toward the scene); the ``*_turned`` presets name it. The literal reading is
+the prototype (``benchmarks/lens_calibration.py``, criterion in :mod:`.calibration`): with the film
+at the prototype's scale (mean fx, fy = 7294 px) its PSF keeps a sharp peak at every field (5x5 px
+energy 2.4 % on axis, 1.2 % at 20 deg, 0.7 % at 25 deg, folded 3 mm design) and the peak's barrel
+distortion follows the calibrated k1/k2 curve (-2.9 / -4.9 % against -3.3 / -5.2 % at 20 / 25 deg,
+relative to 5 deg). Turned around, the lens is sharper on axis (14 %) but its peak is gone beyond
+~8 deg and its distortion is -0.3 % at 26 deg: a 16 deg lens, not the paper's 53 deg one. (An
+earlier version judged by the on-axis RMS spot and turned the lens around.) Surfaces keep their
+Table-1 names ("front", "back") in both orientations.
 
 Aperture stop (not published): a plane at ``stop_z_mm`` (default 0, at the lens' first vertex) of
 ``stop_diameter_mm`` (default 23.5 mm, the clear aperture).
@@ -37,6 +42,7 @@ of them: ``get_lens("peng2019_3mm_folded", zone_depth_mm=0.1)``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Callable
 
@@ -44,7 +50,7 @@ from .lens import Lens, build_lens, flip_prescription, lens_from_dict
 
 __all__ = ["DATA_LENSES", "LENSES", "get_lens", "ORIENTATIONS", "DEFAULT_FOLD"]
 
-ORIENTATIONS = ("scene_asphere", "literal")
+ORIENTATIONS = ("literal", "scene_asphere")
 
 #: default Fresnel folding of the ``_folded`` presets (see the module docstring)
 DEFAULT_FOLD = {"zone_depth_mm": 0.2, "draft_deg": 2.0, "fillet_radius_mm": 0.016}
@@ -84,7 +90,7 @@ DATA_LENSES: dict[str, dict] = {
 }
 
 
-def _peng(key: str, *, folded: bool, orientation: str = "scene_asphere", semi_aperture_mm: float | None = None,
+def _peng(key: str, *, folded: bool, orientation: str = "literal", semi_aperture_mm: float | None = None,
           stop_z_mm: float = 0.0, stop_diameter_mm: float | None = None, material: str = "PMMA",
           zone_depth_mm: float | None = None, n_zones: int | None = None, zone_width_mm: float | None = None,
           draft_deg: float | None = None, fillet_radius_mm: float | None = None) -> Lens:
@@ -123,7 +129,7 @@ def _peng(key: str, *, folded: bool, orientation: str = "scene_asphere", semi_ap
 def peng2019_3mm(**kw) -> Lens:
     """Peng 2019 3 mm design, unfolded; clear aperture 20 mm (the asphere meets the flat side at r = 11.23 mm).
 
-    Default ``orientation="scene_asphere"``: the asphere (R = +21.399 mm after turning) faces the scene.
+    Default ``orientation="literal"``: the flat side faces the scene (Table 1 as listed).
     """
     return _peng("peng2019_3mm", folded=False, **kw)
 
@@ -131,19 +137,34 @@ def peng2019_3mm(**kw) -> Lens:
 def peng2019_3mm_folded(**kw) -> Lens:
     """Peng 2019 3 mm design with its asphere folded (zone depth 0.2 mm, draft 2 deg, 16 um fillets), 23.5 mm.
 
-    Default ``orientation="scene_asphere"``: the folded asphere faces the scene, the flat side the sensor.
+    Default ``orientation="literal"``: the flat side faces the scene, the folded asphere the sensor.
     """
     return _peng("peng2019_3mm", folded=True, **kw)
 
 
 def peng2019_10mm(**kw) -> Lens:
-    """Peng 2019 10 mm design (two aspheres), unfolded, 23.5 mm. Default ``orientation="scene_asphere"``."""
+    """Peng 2019 10 mm design (two aspheres), unfolded, 23.5 mm. Default ``orientation="literal"``."""
     return _peng("peng2019_10mm", folded=False, **kw)
 
 
 def peng2019_10mm_folded(**kw) -> Lens:
-    """Peng 2019 10 mm design, both aspheres folded (zone depth 0.2 mm). Default ``orientation="scene_asphere"``."""
+    """Peng 2019 10 mm design, both aspheres folded (zone depth 0.2 mm). Default ``orientation="literal"``."""
     return _peng("peng2019_10mm", folded=True, **kw)
+
+
+def _turned(factory: Callable[..., Lens], name: str) -> Callable[..., Lens]:
+    """``factory`` with ``orientation="scene_asphere"`` (the table turned around), named ``name``."""
+
+    def make(**kw) -> Lens:
+        if kw.get("orientation", "scene_asphere") != "scene_asphere":
+            raise ValueError(f"{name} is the turned-around reading; use {factory.__name__} for orientation="
+                             f"{kw['orientation']!r}")
+        kw["orientation"] = "scene_asphere"
+        return dataclasses.replace(factory(**kw), name=name)
+
+    make.__name__ = name
+    make.__doc__ = f"{factory.__name__} turned around: the Table-1 'back' surface (the asphere) toward the scene."
+    return make
 
 
 def ideal(focal_length_mm: float = 44.0, aperture_mm: float = 23.5, stop_z_mm: float = 0.0) -> Lens:
@@ -223,6 +244,8 @@ LENSES: dict[str, Callable[..., Lens]] = {
     "fresnel_100mm": fresnel_100mm,
     "fresnel_2stack_50mm": fresnel_2stack_50mm,
 }
+LENSES.update({f"{k}_turned": _turned(LENSES[k], f"{k}_turned")
+               for k in ("peng2019_3mm", "peng2019_3mm_folded", "peng2019_10mm", "peng2019_10mm_folded")})
 
 
 @functools.lru_cache(maxsize=64)

@@ -11,7 +11,13 @@ name               unit      meaning
 image                        display image: a file (PNG/JPEG/TIFF/EXR) or ``skimage:<name>``
 lens                         :mod:`simcapture.optics` preset (``peng2019_3mm_folded``, ``ideal`` ...)
 sensor_z           mm        film plane z, or ``auto`` (focus solver, criterion ``focus``)
-focus                        ``peak`` (encircled energy, DESIGN.md), ``rms`` or ``paraxial``
+focus                        film-distance criterion: ``auto`` (``scale`` for the Peng thin-plate presets,
+                             ``peak`` for other refractive lenses), ``scale`` (the PSF peak's focal length
+                             equals ``focus_scale``: the prototype's calibration), ``field_peak`` (peak
+                             energy in 5x5 px, equal weights on 0-25 deg), ``peak`` (on-axis encircled
+                             energy), ``rms`` or ``paraxial``
+focus_scale        px        target of ``scale``: |y_peak(5 deg)| / tan(5 deg) in native 5.97 µm pixels
+                             (default 7294.05, the mean of the prototype's fx 7379.4 and fy 7208.7)
 focus_wavelength   nm        wavelength of the ``paraxial`` focus and of the GT chief-ray mapping
 display                      :mod:`simcapture.display` LCD preset
 display_distance   mm        display plane distance in front of the lens' first vertex
@@ -135,7 +141,8 @@ class CaptureParams:
     image: str = "skimage:astronaut"
     lens: str = "peng2019_3mm_folded"
     sensor_z_mm: float | None = None  # None: auto
-    focus: str = "peak"
+    focus: str = "auto"
+    focus_scale_px: float = 7294.05
     focus_wavelength_nm: float = 550.0
     display: str = "asus_pa32uc"
     display_distance_mm: float = 1200.0
@@ -199,6 +206,10 @@ def _noise(name, v):
     return ",".join(parts)
 
 
+#: the ``focus`` parameter's values (see the module table)
+FOCUS_CRITERIA = ("auto", "scale", "field_peak", "peak", "rms", "paraxial")
+
+
 # name in the scene file -> (field, converter)
 def _spp(n, v):
     return _int(n, v, minimum=1)
@@ -208,7 +219,8 @@ PARAMETERS = {
     "image": ("image", lambda n, v: str(v)),
     "lens": ("lens", lambda n, v: str(v)),
     "sensor_z": ("sensor_z_mm", lambda n, v: None if str(v) == "auto" else _float(n, v, positive=True)),
-    "focus": ("focus", lambda n, v: _choice(n, v, ("peak", "rms", "paraxial"))),
+    "focus": ("focus", lambda n, v: _choice(n, v, FOCUS_CRITERIA)),
+    "focus_scale": ("focus_scale_px", lambda n, v: _float(n, v, positive=True)),
     "focus_wavelength": ("focus_wavelength_nm", lambda n, v: _float(n, v, positive=True)),
     "display": ("display", lambda n, v: str(v)),
     "display_distance": ("display_distance_mm", lambda n, v: _float(n, v, positive=True)),

@@ -119,9 +119,25 @@ def _focus(lens, p: CaptureParams) -> tuple[float, dict]:
         return float(z), {"criterion": "paraxial", "wavelength_nm": p.focus_wavelength_nm,
                           "sensor_z_mm": float(z), "magnification": float(mag)}
     from simcapture.optics.focus import best_focus
+    from simcapture.optics.peak import field_peak_focus, scale_focus
 
-    res = best_focus(lens, p.display_distance_mm, criterion=p.focus, pixel_pitch_um=NATIVE_PIXEL_PITCH_UM)
+    criterion = p.focus
+    if criterion == "auto":
+        criterion = "scale" if lens.name.startswith("peng2019_") else "peak"
+    if criterion == "scale":
+        try:
+            res = scale_focus(lens, p.focus_scale_px * NATIVE_PIXEL_PITCH_UM * 1e-3, p.display_distance_mm,
+                              wavelength_nm=p.focus_wavelength_nm, pixel_pitch_um=NATIVE_PIXEL_PITCH_UM)
+        except ValueError as exc:
+            raise ParameterError(f"focus=scale, focus_scale={p.focus_scale_px:g} px: {exc}; set -D focus=peak "
+                                 f"or a focus_scale this lens can reach") from None
+    elif criterion == "field_peak":
+        res = field_peak_focus(lens, p.display_distance_mm, wavelength_nm=p.focus_wavelength_nm,
+                               pixel_pitch_um=NATIVE_PIXEL_PITCH_UM)
+    else:
+        res = best_focus(lens, p.display_distance_mm, criterion=criterion, pixel_pitch_um=NATIVE_PIXEL_PITCH_UM)
     info = res.to_dict()
+    info["requested"] = p.focus
     info["pixel_pitch_um"] = NATIVE_PIXEL_PITCH_UM
     return float(res.sensor_z_mm), info
 

@@ -10,12 +10,15 @@ D_LINE = (587.56,)
 
 @pytest.mark.parametrize("name", ["peng2019_3mm", "peng2019_3mm_folded", "peng2019_10mm", "peng2019_10mm_folded"])
 def test_table1_best_focus_near_44mm(name):
-    # object at infinity, d line, peak criterion: the film sits one focal length behind the rear
-    # principal plane; the paper's calibration (fx 7379 px x 5.97 um = 44.05 mm) says ~43-44 mm.
+    # object at infinity, d line, on-axis peak criterion: the film sits about one focal length behind
+    # the rear principal plane (the paper's calibration: 7294 px x 5.97 um = 43.5 mm), and inside the
+    # paraxial focus: the literal reading's spherical aberration is under-corrected (marginal rays
+    # focus short), which pulls the peak forward. Measured f_eff 42.86-43.6 mm.
     lens = get_lens(name)
     r = best_focus(lens, np.inf, wavelengths_nm=D_LINE, n_pupil=2000)
     f_eff = r.sensor_z_mm - paraxial(lens).rear_principal_z_mm
-    assert 43.0 < f_eff < 44.2, f_eff  # measured 43.3-43.9 mm
+    assert 42.6 < f_eff < 44.0, f_eff
+    assert r.sensor_z_mm < paraxial(lens).rear_focal_z_mm
     assert r.criterion == "peak" and r.radius_um == pytest.approx(2 * 5.97)
 
 
@@ -31,7 +34,8 @@ def test_rms_focus_dragged_inside_by_the_tail():
 def test_scene_asphere_orientation_is_sharp_in_the_central_zone():
     # central f/5.4 zone (8 mm), on axis: turned around the lens is sharp, literally it is not
     for key in ("peng2019_3mm", "peng2019_10mm"):
-        a = best_focus(get_lens(key, stop_diameter_mm=8.0), np.inf, criterion="rms", wavelengths_nm=D_LINE)
+        a = best_focus(get_lens(key, stop_diameter_mm=8.0, orientation="scene_asphere"), np.inf, criterion="rms",
+                       wavelengths_nm=D_LINE)
         b = best_focus(get_lens(key, stop_diameter_mm=8.0, orientation="literal"), np.inf, criterion="rms",
                        wavelengths_nm=D_LINE)
         assert a.rms_spot_um[0.0] < 3.0 and b.rms_spot_um[0.0] > 10.0

@@ -65,7 +65,8 @@ def test_slopes_vs_finite_differences(folded):
 
 def test_lost_area_matches_axial_rays(folded):
     # rays parallel to the axis land at their own radius: the stray share equals the lost area
-    lens = get_lens("peng2019_3mm_folded")
+    # (folded asphere first: the turned-around reading)
+    lens = get_lens("peng2019_3mm_folded_turned")
     rng = np.random.default_rng(5)
     n = 200_000
     r = 11.75 * np.sqrt(rng.uniform(0, 1, n))
@@ -129,8 +130,8 @@ def test_bad_fold_parameters(kw, match):
 def test_fold_leaving_material_and_lens_field_name():
     with pytest.raises(ValueError, match="leaves the material"):
         fold_surface(BASE, 11.75, -1, zone_depth_mm=0.2)
-    with pytest.raises(LensDataError, match=r"surfaces\[0\]\.fresnel: .*draft_deg"):
-        get_lens("peng2019_3mm_folded", draft_deg=-1.0)
+    with pytest.raises(LensDataError, match=r"surfaces\[1\]\.fresnel: .*draft_deg"):
+        get_lens("peng2019_3mm_folded", draft_deg=-1.0)  # literal: the folded asphere is the second surface
 
 
 def test_folded_presets_are_thin_plates():
@@ -146,7 +147,7 @@ def test_ray_near_a_crest_is_reflected_by_the_riser_inside_the_plate():
     # asphere toward the scene: an axial ray refracted 5 um outside a crest runs inward inside the
     # plate and meets the riser of that boundary from the glass side at grazing incidence: TIR sends
     # it outward. 100 um further out the zone refracts it normally (inward, toward the focus).
-    lens = get_lens("peng2019_3mm_folded")
+    lens = get_lens("peng2019_3mm_folded_turned")
     rk = lens.surfaces[0].geometry.boundaries_mm[8]
     o = np.array([[0.0, rk + 0.005, -1.0], [0.0, rk + 0.1, -1.0]])
     tr = trace_rays(lens, o, np.tile([0, 0, 1.0], (2, 1)), LAM)

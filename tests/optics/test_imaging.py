@@ -32,19 +32,35 @@ def test_chief_ray_passes_the_stop_centre_inside_the_lens():
 
 
 def test_distortion_sign_and_size():
+    # literal orientation, film near the prototype's scale (53 mm): chief-ray barrel distortion grows
+    # with the field (-0.53 / -2.22 / -4.45 % at 10 / 20 / 26.5 deg measured); the chief ray is not
+    # the PSF peak (simcapture.optics.peak), whose distortion is larger
     lens = get_lens("peng2019_10mm_folded")
-    d = distortion(lens, F, 48.2)
+    d = distortion(lens, F, 53.0)
     assert d.distortion_pct[0] == 0.0
-    assert all(x < 0 for x in d.distortion_pct[1:])  # barrel, stop at the lens
-    assert -5 < d.distortion_pct[-1] < -0.5
-    assert abs(d.paraxial_scale_mm) == pytest.approx(44.3, abs=0.5)
-    y = image_height(lens, [26.5], 48.2)
+    assert all(x < 0 for x in d.distortion_pct[1:]) and np.all(np.diff(d.distortion_pct) < 0)
+    assert -6 < d.distortion_pct[-1] < -3
+    # the chief-ray mapping's paraxial scale: the EFL (43.41 mm) times the 1.2 m object's (s + z')/s
+    assert abs(d.paraxial_scale_mm) == pytest.approx(43.6, abs=0.3)
+    y = image_height(lens, [26.5], 53.0)
     assert y[0] == pytest.approx(d.image_height_mm[-1])
 
 
-def test_relative_illumination_below_cos4_for_a_real_lens():
+def test_relative_illumination_below_distortion_corrected_cos4():
+    # stop at the lens: RI = cos^4 x (axial / field area magnification) x vignetting x Fresnel. The
+    # barrel distortion of the literal reading concentrates the flux (RI may exceed plain cos^4);
+    # the 10 mm plate's back surface vignettes the oblique beams, so RI stays below the
+    # distortion-corrected cos^4 law (measured 0.934 / 0.789 / 0.673 against 0.961 / 0.853 / 0.757)
     lens = get_lens("peng2019_10mm")
-    ri = relative_illumination(lens, F, 48.4, n_pupil=1500)
+    s, z = 1200.0, 53.0
+    ri = relative_illumination(lens, F, z, n_pupil=1500)
+
+    def area_mag(th):
+        ts = np.array([th - 1e-4, th, th + 1e-4]) if th > 0 else np.array([0.0, 1e-4, 2e-4])
+        y, yo = image_height(lens, np.rad2deg(ts), z, s), s * np.tan(ts)
+        return y[1] / yo[1] * (y[2] - y[0]) / (yo[2] - yo[0]) if th > 0 else ((y[1] - y[0]) / (yo[1] - yo[0])) ** 2
+
+    law = np.array([np.cos(t) ** 4 * area_mag(0.0) / area_mag(t) for t in np.deg2rad(F)])
     assert ri[0] == 1.0 and np.all(np.diff(ri) < 0)
-    assert np.all(ri[1:] <= np.cos(np.deg2rad(F[1:])) ** 4 * 1.02)
-    assert ri[-1] > 0.4
+    assert np.all(ri[1:] <= law[1:] * 1.005)
+    assert np.all(ri[1:] >= 0.8 * law[1:])  # vignetting costs at most ~11 % at 26.5 deg

@@ -70,7 +70,7 @@ def test_vertex_normals_are_analytic(meshes, name):
 
 
 def test_crests_have_duplicated_vertices_with_own_normals():
-    lens = get_lens("peng2019_3mm_folded")
+    lens = get_lens("peng2019_3mm_folded_turned")  # the folded asphere is surfaces[0]
     m = tessellate(lens, 1e-3)
     key = np.round(m.vertices, 9)
     _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)

@@ -115,7 +115,7 @@ def test_tir_literal_orientation_at_field_edge():
     assert 0.01 < frac < 0.1  # measured: 3.6 %
     assert np.all(np.isfinite(tr.positions)) and np.all(np.isfinite(tr.directions))
     assert np.all(tr.weight[tr.tir] == 0)
-    tr2 = trace_field(get_lens("peng2019_3mm", semi_aperture_mm=11.2), 26.5, LAM, 1200.0, 2000)
+    tr2 = trace_field(get_lens("peng2019_3mm_turned", semi_aperture_mm=11.2), 26.5, LAM, 1200.0, 2000)
     assert tr2.tir.mean() == 0.0  # none with the asphere toward the scene
 
 

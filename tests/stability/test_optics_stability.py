@@ -62,7 +62,7 @@ def test_beyond_critical_angle_rays_are_flagged_with_zero_weight(orientation, fi
 def test_steepest_riser_and_rounded_valley():
     """Rays into the outermost zone's riser and 16-um fillet: finite, and the valley does not refract
     as the design does (the contrast-loss source of the supplement), while the profile does."""
-    folded = get_lens("peng2019_3mm_folded")
+    folded = get_lens("peng2019_3mm_folded_turned")  # rays meet the folded asphere first
     g = folded.surfaces[0].geometry
     zones = [z for z in g.zones() if z.fillet_start_mm < z.r_end_mm]
     steep = max(zones, key=lambda z: abs(float(g.base.slope(z.fillet_start_mm))))
@@ -73,7 +73,7 @@ def test_steepest_riser_and_rounded_valley():
         for ang in (0.0, 20.0):
             res = trace_rays(folded, *_parallel_rays(r, ang, z0=-2.0), 550.0)
             _finite(res)
-    unfolded = get_lens("peng2019_3mm")                    # the same asphere, unfolded (r <= 10 mm)
+    unfolded = get_lens("peng2019_3mm_turned")             # the same asphere, unfolded (r <= 10 mm)
     # design direction: the unfolded asphere's refraction at the same radius (folding keeps slopes);
     # compared on the steepest zone inside the unfolded lens' 10 mm aperture
     base = g.base
@@ -121,7 +121,7 @@ def test_float32_sag_and_normals_at_the_rim_do_not_crack_or_flip():
     assert np.all(counts == 2)
     # the analytic sag in float32 at r = 11.75 .. 12 mm
     rr = np.linspace(11.75, 12.0, 101)
-    g = lens.surfaces[0].geometry.base
+    g = next(s for s in lens.surfaces if s.is_folded).geometry.base
     s64 = g.sag(rr)
     s32 = g.sag(rr.astype(np.float32).astype(np.float64))
     assert np.max(np.abs(s64 - s32)) < 2e-6

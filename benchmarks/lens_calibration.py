@@ -1,0 +1,195 @@
+"""Calibration study: which configuration of the Table-1 lenses reproduces the prototype?
+
+For both Table-1 designs (3 mm "B", 10 mm "A"; folded; both orientations of the table) it varies the
+parameters the paper does not publish -- aperture stop position and diameter, Fresnel zone depth --
+and for each sets the film distance by the prototype's scale (mean of fx, fy; criterion in
+:mod:`simcapture.optics.calibration`), then measures on the PSF peak (550 nm, object at 1.2 m,
+5.97 um pixels): the distortion residual at the 3671x2421 crop's corners and edge midpoints, the
+distortion at 20/25 deg against k1/k2, the peak energy (5x5 px) over 0-26.5 deg, the peak zone's
+f-number; and, for the chosen configuration, the field-peak focus (maximum mean peak energy over
+0-25 deg) next to the scale focus.
+
+Run:  .venv/bin/python benchmarks/lens_calibration.py [--rays 100000] [--workers 2] [--quick]
+Writes benchmarks/results/lens_calibration.{json,md} and lens_calibration.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from simcapture.io import atomic_path, write_json  # noqa: E402
+from simcapture.optics import get_lens  # noqa: E402
+from simcapture.optics.calibration import PROTOTYPE, evaluate_configuration  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "results"
+LENSES = {"B (3 mm)": "peng2019_3mm_folded", "A (10 mm)": "peng2019_10mm_folded"}
+#: the paper's clear aperture (f/1.8 at f ~ 43.6 mm: ~24 mm): the default configuration keeps it
+CLEAR_APERTURE_MM = 23.5
+THICKNESS_MM = {"peng2019_3mm_folded": 3.0, "peng2019_10mm_folded": 10.0}
+
+
+def configurations(quick: bool):
+    stop_d = (8.0, 16.0, 23.5) if quick else (8.0, 12.0, 16.0, 23.5)
+    depths = (0.2,) if quick else (0.1, 0.2, 0.4)
+    for name in LENSES.values():
+        t = THICKNESS_MM[name]
+        for orient, (z, d), zd in itertools.product(("literal",), itertools.product((-5.0, 0.0, t), stop_d), depths):
+            yield dict(name=name, orientation=orient, stop_z_mm=z, stop_diameter_mm=d, zone_depth_mm=zd)
+        # the turned-around reading, at the paper's clear aperture, for contrast
+        yield dict(name=name, orientation="scene_asphere", stop_z_mm=0.0, stop_diameter_mm=23.5, zone_depth_mm=0.2)
+
+
+def run_one(cfg, rays):
+    t0 = time.perf_counter()
+    kw = {k: v for k, v in cfg.items() if k != "name"}
+    try:
+        r = evaluate_configuration(get_lens(cfg["name"], **kw), n_pupil=rays, n_pupil_scale=3 * rays)
+    except ValueError as exc:  # target scale not reachable
+        r = {"error": str(exc)}
+    r.update(config=cfg, seconds=time.perf_counter() - t0)
+    return r
+
+
+def table_row(r):
+    c = r["config"]
+    if "error" in r:
+        return f"| {c['name']} | {c['orientation']} | {c['stop_z_mm']:g} | {c['stop_diameter_mm']:g} | {c['zone_depth_mm']:g} | - | - | - | - | - | - | - | - |"
+    e = np.asarray(r["peak_energy"]) * 100
+    return (f"| {c['name']} | {c['orientation']} | {c['stop_z_mm']:g} | {c['stop_diameter_mm']:g} | {c['zone_depth_mm']:g} "
+            f"| {r['sensor_z_mm']:.3f} | {r['scale_px']:.0f} | {r['crop_residual_rms_px']:.1f} "
+            f"| {r['distortion_pct'][r['fields_deg'].index(20.0)]:.2f} / {r['distortion_pct'][r['fields_deg'].index(25.0)]:.2f} "
+            f"| {e[0]:.2f} | {r['peak_ratio_20']:.2f} / {r['peak_ratio_25']:.2f} | {r['peak_min_over_axis']:.3f} "
+            f"| {r['peak_zone']['f_number']:.1f} |")
+
+
+def plot(results, chosen, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
+    for r in chosen.values():
+        c = r["config"]
+        lab = f"{c['name']} stop {c['stop_z_mm']:g}/{c['stop_diameter_mm']:g} mm, zone {c['zone_depth_mm']:g} mm"
+        ax[0].plot(r["fields_deg"], r["distortion_pct"], "o-", label=lab)
+        ax[1].semilogy(r["fields_deg"], np.asarray(r["peak_energy"]) * 100, "o-", label=lab)
+    any_r = next(iter(chosen.values()))
+    ax[0].plot(any_r["fields_deg"], any_r["prototype_distortion_pct"], "k--", label="prototype k1, k2 (rel. 5 deg)")
+    for r in results:
+        if "error" not in r and r["config"]["orientation"] == "scene_asphere":
+            ax[1].semilogy(r["fields_deg"], np.maximum(np.asarray(r["peak_energy"]) * 100, 1e-3), "x:",
+                           label=f"{r['config']['name']} turned around")
+    ax[0].set(xlabel="field (deg)", ylabel="peak distortion (%)", title="distortion of the PSF peak")
+    ax[1].set(xlabel="field (deg)", ylabel="energy in 5x5 px (%)", title="peak energy (geometric, 550 nm)")
+    for name in LENSES.values():
+        rs = [r for r in results if "error" not in r and r["config"]["name"] == name
+              and r["config"]["orientation"] == "literal"]
+        ax[2].scatter([r["crop_residual_rms_px"] for r in rs], [r["peak_min_over_axis"] for r in rs], label=name)
+    ax[2].set(xlabel="crop distortion residual RMS (px)", ylabel="min / on-axis peak energy",
+              title="all literal configurations")
+    for a in ax:
+        a.legend(fontsize=7)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rays", type=int, default=100_000, help="pupil rays per field (the scale uses 3x)")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--quick", action="store_true", help="a smaller grid (3 stop diameters, one zone depth)")
+    a = ap.parse_args(argv)
+    cfgs = list(configurations(a.quick))
+    t0 = time.perf_counter()
+    results = []
+    with ProcessPoolExecutor(a.workers) as ex:
+        futs = [ex.submit(run_one, c, a.rays) for c in cfgs]
+        for k, fu in enumerate(as_completed(futs), 1):
+            results.append(fu.result())
+            el = time.perf_counter() - t0
+            print(f"\r[{k}/{len(cfgs)}] {el:.0f} s, {k / el:.2f} configs/s, ETA {(len(cfgs) - k) * el / k:.0f} s",
+                  end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    results.sort(key=lambda r: (r["config"]["name"], r["config"]["orientation"], r["config"]["stop_z_mm"],
+                                r["config"]["stop_diameter_mm"], r["config"]["zone_depth_mm"]))
+    ok = [r for r in results if "error" not in r and r["config"]["orientation"] == "literal"]
+    chosen, unconstrained = {}, {}
+    for label, name in LENSES.items():
+        # criterion: smallest crop distortion residual among configurations that keep a peak at 20 and 25
+        # deg, at the paper's clear aperture (f/1.8: the 23.5 mm stop); the best at any stop is reported too
+        rs = [r for r in ok if r["config"]["name"] == name and r["peak_ratio_20"] >= 0.125 and r["peak_ratio_25"] >= 0.125]
+        unconstrained[label] = min(rs, key=lambda r: r["crop_residual_rms_px"])
+        chosen[label] = min((r for r in rs if r["config"]["stop_diameter_mm"] == CLEAR_APERTURE_MM),
+                            key=lambda r: r["crop_residual_rms_px"])
+    # the field-peak focus of each chosen configuration (reported next to the scale focus)
+    from simcapture.optics.peak import field_peak_focus
+
+    focus = {}
+    for label, r in chosen.items():
+        c = r["config"]
+        lens = get_lens(c["name"], **{k: v for k, v in c.items() if k != "name"})
+        fp = field_peak_focus(lens, PROTOTYPE.object_distance_mm, wavelength_nm=PROTOTYPE.wavelength_nm, n_pupil=a.rays)
+        at_fp = evaluate_configuration(lens, sensor_z_mm=fp.sensor_z_mm, n_pupil=a.rays)
+        focus[label] = {"scale_focus_mm": r["sensor_z_mm"], "field_peak_focus_mm": fp.sensor_z_mm,
+                        "field_peak_mean_energy": fp.value, "scale_px_at_field_peak": at_fp["scale_px"],
+                        "crop_residual_rms_px_at_field_peak": at_fp["crop_residual_rms_px"],
+                        "peak_energy_at_field_peak": at_fp["peak_energy"]}
+    elapsed = time.perf_counter() - t0
+    a_e, b_e = np.asarray(chosen["A (10 mm)"]["peak_energy"]), np.asarray(chosen["B (3 mm)"]["peak_energy"])
+    summary = {"criterion": "film distance: peak scale at 5 deg = mean(fx, fy) = %.1f px; configuration: smallest RMS "
+                            "distortion residual at the crop's corners/edge midpoints among those with peak energy at "
+                            "20 and 25 deg >= 1/8 of the axis, at the paper's clear aperture (23.5 mm stop, f/1.8)" % PROTOTYPE.mean_f_px,
+               "prototype": {"fx_px": PROTOTYPE.fx_px, "fy_px": PROTOTYPE.fy_px, "k1": PROTOTYPE.k1, "k2": PROTOTYPE.k2},
+               "chosen": {k: r["config"] | {"sensor_z_mm": r["sensor_z_mm"]} for k, r in chosen.items()},
+               "best_any_stop": {k: r["config"] | {"sensor_z_mm": r["sensor_z_mm"],
+                                                  "crop_residual_rms_px": r["crop_residual_rms_px"]}
+                                 for k, r in unconstrained.items()},
+               "focus_criteria": focus,
+               "a_peak_over_b_by_field": dict(zip(chosen["A (10 mm)"]["fields_deg"], (a_e / b_e).tolist())),
+               "rays_per_field": a.rays, "configs": len(cfgs), "seconds": elapsed, "workers": a.workers}
+    OUT.mkdir(parents=True, exist_ok=True)
+    write_json(OUT / "lens_calibration.json", {"summary": summary, "results": results})
+    hdr = ("| lens | orientation | stop z (mm) | stop D (mm) | zone depth (mm) | film z (mm) | scale (px) "
+           "| crop resid. RMS (px) | distortion 20/25 deg (%) | peak 0 deg (%) | peak 20/25 deg / axis | min/axis "
+           "| peak-zone f/# |\n|" + "---|" * 13)
+    md = ["# Lens calibration study (`benchmarks/lens_calibration.py`)", "",
+          f"Criterion: {summary['criterion']}. Prototype: fx {PROTOTYPE.fx_px}, fy {PROTOTYPE.fy_px} px, "
+          f"k1 {PROTOTYPE.k1}, k2 {PROTOTYPE.k2}; its distortion relative to 5 deg is "
+          f"{chosen['B (3 mm)']['prototype_distortion_pct'][8]:.2f} / {chosen['B (3 mm)']['prototype_distortion_pct'][10]:.2f} % "
+          "at 20 / 25 deg. Peak: maximum of the one-pixel box-filtered ray histogram (550 nm, 1.2 m, "
+          f"{a.rays} random pupil rays per field); energy in 5x5 px. Peak-zone f/#: focal length / diameter of the "
+          "pupil zone holding 90 % of the rays within 1 px of the on-axis peak. "
+          f"{len(cfgs)} configurations in {elapsed:.0f} s on {a.workers} workers.", "", "## Chosen", ""]
+    md += [hdr] + [table_row(r) for r in chosen.values()]
+    md += ["", "Best at any stop diameter (not the default: the paper states a clear aperture of f/1.8):", "", hdr]
+    md += [table_row(r) for r in unconstrained.values()]
+    md += ["", "## Focus criteria for the chosen configurations", "",
+           "| lens | scale focus (mm) | field-peak focus (mm) | scale at field-peak focus (px) | crop residual there (px) |",
+           "|---|---|---|---|---|"]
+    md += [f"| {k} | {v['scale_focus_mm']:.3f} | {v['field_peak_focus_mm']:.3f} | {v['scale_px_at_field_peak']:.0f} "
+           f"| {v['crop_residual_rms_px_at_field_peak']:.1f} |" for k, v in focus.items()]
+    md += ["", "A's peak energy over B's (chosen configurations) by field: "
+           + ", ".join(f"{f:g} deg {x:.2f}" for f, x in summary["a_peak_over_b_by_field"].items()), "",
+           "## All configurations", "", hdr] + [table_row(r) for r in results]
+    with atomic_path(OUT / "lens_calibration.md") as tmp:
+        tmp.write_text("\n".join(md) + "\n")
+    plot(results, chosen, OUT / "lens_calibration.png")
+    print("\n".join(md[:md.index('## All configurations')]))
+    print(f"wrote {OUT / 'lens_calibration.md'}")
+
+
+if __name__ == "__main__":
+    main()
