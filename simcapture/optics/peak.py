@@ -18,8 +18,8 @@ Estimator (:func:`psf_peak`)
    the 0.8 mm median-peak offset at 25 deg); rays beyond it still count in the normalisation.
 3. Convolve with a one-pixel box (``sub`` x ``sub`` bins, summed-area table): the irradiance a
    real pixel centred at each bin would collect. Its maximum is the peak (robust to the tail, which
-   is ~100x lower per pixel); the reported position is the energy centroid of the 3x3 bins around
-   the maximum of that box-filtered map (sub-bin refinement).
+   is ~100x lower per pixel); the reported position is refined below a bin by a parabola through
+   that maximum and its neighbours, per axis (0.02 px on a synthetic peak, tested).
 4. The *peak energy* is the fraction of the launched energy (rays entering the stop, weight 1 each)
    that falls in a ``box_px`` x ``box_px`` pixel window centred on the peak (5x5 px by default, the
    figure the design notes and the calibration use).
@@ -29,7 +29,8 @@ Pupil rays are seeded independent uniform samples: the deterministic sunflower s
 folded 3 mm lens by 2.5 px between ray counts. Monte Carlo noise of the position with 300k random
 rays (std over 4 seeds, folded 3 mm lens, literal, film 46.25 mm): 0.17 px at 5 deg, 0.06 px at 20
 deg, 0.04 px at 25 deg; of the 5x5 px energy ~2 % relative. Where the PSF has no distinct peak (the
-maximum one-pixel energy is below ``min_contrast`` x the mean over the window's lit pixels), the
+maximum one-pixel energy is below ``min_contrast`` x the 99th percentile of the window's lit
+pixels), the
 result says so (``has_peak = False``) and the position falls back to the weighted median of the
 rays (stated rule).
 """
@@ -106,24 +107,27 @@ def peak_from_points(points_mm: np.ndarray, weights: np.ndarray, n_launched: flo
     h, _, _ = np.histogram2d(p[:, 0], p[:, 1], bins=(ex, ey), weights=w)
     one = _box_sum(h, sub)
     i, j = np.unravel_index(int(np.argmax(one)), one.shape)
-    # sub-bin refinement: centroid of the one-pixel map over the 3x3 bins around its maximum
-    i0, i1, j0, j1 = max(i - 1, 0), min(i + 2, one.shape[0]), max(j - 1, 0), min(j + 2, one.shape[1])
-    loc = one[i0:i1, j0:j1]
+    # sub-bin refinement: a parabola through the one-pixel map at the maximum and its two neighbours,
+    # per axis (the box-filtered peak is smooth on the bin scale)
     cx = 0.5 * (ex[:-1] + ex[1:])
     cy = 0.5 * (ey[:-1] + ey[1:])
-    if loc.sum() > 0:
-        px = float((loc.sum(1) @ cx[i0:i1]) / loc.sum())
-        py = float((loc.sum(0) @ cy[j0:j1]) / loc.sum())
-    else:
-        px, py = float(cx[i]), float(cy[j])
+
+    def vertex(f_m, f_0, f_p):
+        den = f_m - 2.0 * f_0 + f_p
+        return float(np.clip(0.5 * (f_m - f_p) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+    di = vertex(one[i - 1, j], one[i, j], one[i + 1, j]) if 0 < i < one.shape[0] - 1 else 0.0
+    dj = vertex(one[i, j - 1], one[i, j], one[i, j + 1]) if 0 < j < one.shape[1] - 1 else 0.0
+    px, py = float(cx[i] + di * b), float(cy[j] + dj * b)
     big = _box_sum(h, sub * box_px)
     e_box = float(big[i, j]) / n_launched
     e_one = float(one[i, j]) / n_launched
-    # contrast: the peak pixel against the mean energy of the lit pixels in the window
+    # contrast: the peak pixel against the 99th percentile of the lit pixels in the window (a
+    # percentile, not the maximum: with few rays per pixel the maximum of a flat tail is noise)
     pix = h[: (h.shape[0] // sub) * sub, : (h.shape[1] // sub) * sub]
     pix = pix.reshape(pix.shape[0] // sub, sub, pix.shape[1] // sub, sub).sum(axis=(1, 3))
     lit = pix[pix > 0]
-    contrast = float(one[i, j] / lit.mean()) if len(lit) else 0.0
+    contrast = float(one[i, j] / np.percentile(lit, 99.0)) if len(lit) else 0.0
     has_peak = contrast >= min_contrast
     if not has_peak:
         px, py = mx, my
