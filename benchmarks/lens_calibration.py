@@ -53,7 +53,7 @@ def run_one(cfg, rays):
     t0 = time.perf_counter()
     kw = {k: v for k, v in cfg.items() if k != "name"}
     try:
-        r = evaluate_configuration(get_lens(cfg["name"], **kw), n_pupil=rays, n_pupil_scale=3 * rays)
+        r = evaluate_configuration(get_lens(cfg["name"], **kw), n_pupil=rays, n_pupil_scale=rays)
     except ValueError as exc:  # target scale not reachable
         r = {"error": str(exc)}
     r.update(config=cfg, seconds=time.perf_counter() - t0)
@@ -108,7 +108,7 @@ def plot(results, chosen, path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rays", type=int, default=100_000, help="pupil rays per field (the scale uses 3x)")
+    ap.add_argument("--rays", type=int, default=100_000, help="pupil rays per field")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--quick", action="store_true", help="a smaller grid (3 stop diameters, one zone depth)")
     a = ap.parse_args(argv)
@@ -137,6 +137,17 @@ def main(argv=None):
     # the field-peak focus of each chosen configuration (reported next to the scale focus)
     from simcapture.optics.peak import field_peak_focus
 
+    # Monte Carlo noise of the chosen configurations' figures: the same evaluation with 2 more seeds
+    # (independent pupil rays for the scale focus and every field)
+    noise = {}
+    for label, r in chosen.items():
+        c = r["config"]
+        lens = get_lens(c["name"], **{k: v for k, v in c.items() if k != "name"})
+        reps = [r] + [evaluate_configuration(lens, n_pupil=a.rays, n_pupil_scale=a.rays, seed=s) for s in (1, 2)]
+        noise[label] = {k: float(np.std([x[k] for x in reps], ddof=1)) for k in
+                        ("sensor_z_mm", "scale_px", "crop_residual_rms_px", "distortion_rel_err_20",
+                         "distortion_rel_err_25", "peak_ratio_20", "peak_ratio_25")}
+        noise[label]["peak_energy_0"] = float(np.std([x["peak_energy"][0] for x in reps], ddof=1))
     focus = {}
     for label, r in chosen.items():
         c = r["config"]
@@ -158,6 +169,7 @@ def main(argv=None):
                                                   "crop_residual_rms_px": r["crop_residual_rms_px"]}
                                  for k, r in unconstrained.items()},
                "focus_criteria": focus,
+               "mc_std_of_chosen_3_seeds": noise,
                "a_peak_over_b_by_field": dict(zip(chosen["A (10 mm)"]["fields_deg"], (a_e / b_e).tolist())),
                "rays_per_field": a.rays, "configs": len(cfgs), "seconds": elapsed, "workers": a.workers}
     OUT.mkdir(parents=True, exist_ok=True)
@@ -176,6 +188,10 @@ def main(argv=None):
     md += [hdr] + [table_row(r) for r in chosen.values()]
     md += ["", "Best at any stop diameter (not the default: the paper states a clear aperture of f/1.8):", "", hdr]
     md += [table_row(r) for r in unconstrained.values()]
+    md += ["", "Monte Carlo noise of the chosen rows (std over 3 seeds of independent pupil rays): "
+           + "; ".join(f"{k}: film z {v['sensor_z_mm'] * 1e3:.0f} um, scale {v['scale_px']:.1f} px, crop residual "
+                       f"{v['crop_residual_rms_px']:.1f} px, peak ratio 20/25 deg {v['peak_ratio_20']:.2f} / "
+                       f"{v['peak_ratio_25']:.2f}" for k, v in noise.items()) + "."]
     md += ["", "## Focus criteria for the chosen configurations", "",
            "| lens | scale focus (mm) | field-peak focus (mm) | scale at field-peak focus (px) | crop residual there (px) |",
            "|---|---|---|---|---|"]

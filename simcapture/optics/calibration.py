@@ -8,8 +8,9 @@ paper's words ("clear aperture f/1.8, effective f/5.4", a PSF "nearly invariant 
 angle, exhibiting a high-intensity peak and a large, almost constant, tail"). A checkerboard
 calibration measures the *PSF peak* (:mod:`.peak`), so every comparison uses the peak:
 
-1. **Scale** fixes the film distance: the peak's ``|y(5 deg)| / tan(5 deg)`` equals the mean of fx
-   and fy (7294 px = 43.545 mm; :func:`.peak.scale_focus`). fx and fy differ by 2.3 % (the
+1. **Scale** fixes the film distance: the peak's scale (median of ``|y| / tan`` over 3-7 deg,
+   :func:`.peak.peak_scale_mm`) equals the mean of fx and fy (7294 px = 43.545 mm;
+   :func:`.peak.scale_focus`). fx and fy differ by 2.3 % (the
    calibration's own anisotropy), more than any rotationally symmetric lens can follow.
 2. **Distortion** ranks configurations: the RMS residual, in native pixels, between our peak
    mapping and the prototype's model at the corners and edge midpoints of the paper's 3671x2421
@@ -93,7 +94,7 @@ def _undistort(xd_px, yd_px, fx, fy, proto):
 
 def evaluate_configuration(lens: Lens, *, sensor_z_mm: float | None = None, proto: Prototype = PROTOTYPE,
                            fields_deg=CALIBRATION_FIELDS_DEG, wavelength_nm: float | None = None,
-                           n_pupil: int = 100_000, n_pupil_scale: int = 300_000) -> dict:
+                           n_pupil: int = 100_000, n_pupil_scale: int = 100_000, seed: int = 0) -> dict:
     """How well ``lens`` reproduces the prototype (see the module docstring), as a JSON-able dict.
 
     ``sensor_z_mm=None``: the film distance from the scale criterion (the prototype's mean fx, fy).
@@ -102,10 +103,10 @@ def evaluate_configuration(lens: Lens, *, sensor_z_mm: float | None = None, prot
     wavelength_nm = proto.wavelength_nm if wavelength_nm is None else float(wavelength_nm)
     if sensor_z_mm is None:
         foc = scale_focus(lens, proto.mean_f_mm, proto.object_distance_mm, wavelength_nm=wavelength_nm,
-                          n_pupil=n_pupil_scale, pixel_pitch_um=proto.pixel_pitch_um)
+                          n_pupil=n_pupil_scale, pixel_pitch_um=proto.pixel_pitch_um, seed=seed)
         sensor_z_mm = foc.sensor_z_mm
     m = peak_mapping(lens, fields_deg, sensor_z_mm, object_distance_mm=proto.object_distance_mm,
-                     wavelength_nm=wavelength_nm, n_pupil=n_pupil, pixel_pitch_um=proto.pixel_pitch_um)
+                     wavelength_nm=wavelength_nm, n_pupil=n_pupil, pixel_pitch_um=proto.pixel_pitch_um, seed=seed)
     pitch_mm = proto.pixel_pitch_um * 1e-3
     f = np.asarray(m.fields_deg)
     r_px = np.abs(np.asarray(m.peak_y_mm)) / pitch_mm
@@ -125,7 +126,7 @@ def evaluate_configuration(lens: Lens, *, sensor_z_mm: float | None = None, prot
                / (1.0 + prototype_distortion_pct(m.scale_field_deg, proto) / 100.0) - 1.0) * 100.0
     energy = np.asarray(m.energy)
     fz = pupil_zone_f_number(lens, sensor_z_mm, object_distance_mm=proto.object_distance_mm,
-                             wavelength_nm=wavelength_nm, pixel_pitch_um=proto.pixel_pitch_um)
+                             wavelength_nm=wavelength_nm, pixel_pitch_um=proto.pixel_pitch_um, seed=seed)
 
     def at(deg, arr):
         return float(np.interp(deg, f, arr))
@@ -135,7 +136,7 @@ def evaluate_configuration(lens: Lens, *, sensor_z_mm: float | None = None, prot
         "stop_diameter_mm": lens.stop.diameter_mm,
         "zone_depth_mm": next((s["fresnel"].get("zone_depth_mm") for s in (lens.prescription or {}).get("surfaces", [])
                                if s.get("fresnel")), None),
-        "sensor_z_mm": float(sensor_z_mm), "wavelength_nm": wavelength_nm,
+        "sensor_z_mm": float(sensor_z_mm), "wavelength_nm": wavelength_nm, "seed": seed, "n_pupil": n_pupil,
         "scale_px": float(scale_px), "scale_err_pct": float((scale_px / proto.mean_f_px - 1.0) * 100.0),
         "fields_deg": f.tolist(), "peak_radius_px": r_px.tolist(), "median_radius_px":
             (np.abs(np.asarray(m.median_y_mm)) / pitch_mm).tolist(),

@@ -45,10 +45,17 @@ from .focus import field_rays
 from .lens import DESIGN_WAVELENGTH_NM, Lens
 from .trace import trace_rays
 
-__all__ = ["PeakResult", "psf_peak", "peak_from_points", "peak_mapping", "PeakMapping", "pupil_zone_f_number"]
+__all__ = ["PeakResult", "psf_peak", "peak_from_points", "peak_mapping", "PeakMapping", "peak_scale_mm",
+           "SCALE_FIELDS_DEG", "pupil_zone_f_number", "scale_focus", "field_peak_focus", "FIELD_PEAK_FIELDS_DEG"]
 
 #: default film pixel (Sony ILCE-7M2, DESIGN.md)
 NATIVE_PITCH_UM = 5.97
+#: fields (deg) whose peaks define the mapping's scale (median of |y| / tan): near the axis, where the
+#: distortion is < 0.5 %, yet several, since the 3 mm design's peak at a single field can have two
+#: near-equal maxima ~20 um apart (its scale at 5 deg alone flips by 0.5 % between ray seeds)
+SCALE_FIELDS_DEG = (3.0, 4.0, 5.0, 6.0, 7.0)
+#: results of the expensive solvers, per lens object and arguments (the presets are cached objects)
+_MAPPING_CACHE: dict = {}
 
 
 @dataclass(frozen=True)
@@ -130,7 +137,7 @@ def peak_from_points(points_mm: np.ndarray, weights: np.ndarray, n_launched: flo
     contrast = float(one[i, j] / np.percentile(lit, 99.0)) if len(lit) else 0.0
     has_peak = contrast >= min_contrast
     if not has_peak:
-        px, py = mx, my
+        px, py = mx, my  # the stated fallback
     return PeakResult(px, py, e_box, e_one, bool(has_peak), my, float(w.sum() / n_launched), box_px, pixel_pitch_um)
 
 
@@ -154,6 +161,12 @@ def psf_peak(lens: Lens, field_deg: float, sensor_z_mm: float, *, object_distanc
                             pixel_pitch_um=pixel_pitch_um, sub=sub, box_px=box_px)
 
 
+def peak_scale_mm(fields_deg, peak_y_mm) -> float:
+    """The image-point mapping's focal length: the median over the fields of ``|y_peak| / tan(field)``."""
+    f = np.deg2rad(np.asarray(fields_deg, dtype=np.float64))
+    return float(np.median(np.abs(np.asarray(peak_y_mm, dtype=np.float64)) / np.tan(f)))
+
+
 @dataclass(frozen=True)
 class PeakMapping:
     """Peak position vs field angle on one film plane: the lens' image-point mapping."""
@@ -163,8 +176,8 @@ class PeakMapping:
     median_y_mm: tuple[float, ...]
     energy: tuple[float, ...]
     has_peak: tuple[bool, ...]
-    scale_mm: float  # y_peak(scale_field) / tan(scale_field): the mapping's focal length
-    scale_field_deg: float
+    scale_mm: float  # peak_scale_mm over the scale fields: the mapping's focal length
+    scale_field_deg: float  # the scale fields' median (the distortion is relative to the mapping there)
     distortion_pct: tuple[float, ...]  # y_peak / (scale_mm tan theta) - 1
     sensor_z_mm: float
     wavelength_nm: float
@@ -174,29 +187,30 @@ class PeakMapping:
 
 
 def peak_mapping(lens: Lens, fields_deg, sensor_z_mm: float, *, object_distance_mm: float = 1200.0,
-                 wavelength_nm: float = DESIGN_WAVELENGTH_NM, n_pupil: int = 100_000, scale_field_deg: float = 5.0,
-                 pixel_pitch_um: float = NATIVE_PITCH_UM) -> PeakMapping:
-    """Peak position, energy and distortion (against the rectilinear mapping fitted at
-    ``scale_field_deg``) for each field angle."""
+                 wavelength_nm: float = DESIGN_WAVELENGTH_NM, n_pupil: int = 100_000,
+                 scale_fields_deg=SCALE_FIELDS_DEG, pixel_pitch_um: float = NATIVE_PITCH_UM,
+                 seed: int = 0) -> PeakMapping:
+    """Peak position, energy and distortion (against the rectilinear mapping of :func:`peak_scale_mm`
+    over ``scale_fields_deg``) for each field angle."""
     fields = [float(f) for f in np.atleast_1d(fields_deg)]
-    allf = sorted(set(fields) | {float(scale_field_deg)})
+    sf = [float(f) for f in scale_fields_deg]
+    allf = sorted(set(fields) | set(sf))
     res = {f: psf_peak(lens, f, sensor_z_mm, object_distance_mm=object_distance_mm, wavelength_nm=wavelength_nm,
-                       n_pupil=n_pupil, pixel_pitch_um=pixel_pitch_um) for f in allf}
-    t5 = np.tan(np.deg2rad(scale_field_deg))
-    scale = abs(res[float(scale_field_deg)].y_mm) / t5
+                       n_pupil=n_pupil, pixel_pitch_um=pixel_pitch_um, seed=seed + k) for k, f in enumerate(allf)}
+    scale = peak_scale_mm(sf, [res[f].y_mm for f in sf])
     dist = []
     for f in fields:
         t = np.tan(np.deg2rad(f))
         dist.append(float((abs(res[f].y_mm) / (scale * t) - 1.0) * 100.0) if f != 0 else 0.0)
     return PeakMapping(tuple(fields), tuple(res[f].y_mm for f in fields), tuple(res[f].median_y_mm for f in fields),
                        tuple(res[f].energy for f in fields), tuple(res[f].has_peak for f in fields), float(scale),
-                       float(scale_field_deg), tuple(dist), float(sensor_z_mm), float(wavelength_nm))
+                       float(np.median(sf)), tuple(dist), float(sensor_z_mm), float(wavelength_nm))
 
 
 def pupil_zone_f_number(lens: Lens, sensor_z_mm: float, *, field_deg: float = 0.0, object_distance_mm: float = 1200.0,
                         wavelength_nm: float = DESIGN_WAVELENGTH_NM, n_pupil: int = 200_000,
                         pixel_pitch_um: float = NATIVE_PITCH_UM, radius_px: float = 1.0,
-                        fraction: float = 0.9) -> dict:
+                        fraction: float = 0.9, seed: int = 0) -> dict:
     """The f-number of the peak-forming pupil zone (the paper's "effective f/5.4").
 
     The rays that land within ``radius_px`` pixels of the peak come from a central pupil zone; its
@@ -204,7 +218,7 @@ def pupil_zone_f_number(lens: Lens, sensor_z_mm: float, *, field_deg: float = 0.
     ``f_number = focal_length / diameter``. Returns the diameter (mm), the f-number and the focal
     length used (the lens' nominal EFL).
     """
-    o, d, _ = field_rays(lens, field_deg, object_distance_mm, n_pupil, seed=0)
+    o, d, _ = field_rays(lens, field_deg, object_distance_mm, n_pupil, seed=seed)
     tr = trace_rays(lens, o, d, wavelength_nm)
     a = tr.alive
     pts = tr.at_z(sensor_z_mm)
@@ -294,32 +308,47 @@ def field_peak_focus(lens: Lens, object_distance_mm: float = 1200.0, *, fields_d
 
 
 def scale_focus(lens: Lens, target_scale_mm: float, object_distance_mm: float = 1200.0, *,
-                scale_field_deg: float = 5.0, wavelength_nm: float = DESIGN_WAVELENGTH_NM, n_pupil: int = 300_000,
-                pixel_pitch_um: float = NATIVE_PITCH_UM, span_mm: float = 2.0, seed: int = 0):
-    """Film distance at which the PSF peak's scale ``|y_peak(scale_field)| / tan(scale_field)`` equals
-    ``target_scale_mm`` (criterion ``"scale"``: a calibrated focal length, e.g. the prototype's
-    fx, fy).
+                scale_fields_deg=SCALE_FIELDS_DEG, wavelength_nm: float = DESIGN_WAVELENGTH_NM, n_pupil: int = 100_000,
+                pixel_pitch_um: float = NATIVE_PITCH_UM, span_mm: float = 4.0, seed: int = 0):
+    """Film distance at which the PSF peak's scale (:func:`peak_scale_mm` over ``scale_fields_deg``)
+    equals ``target_scale_mm`` (criterion ``"scale"``: a calibrated focal length, e.g. the
+    prototype's fx, fy).
 
-    Peak heights on a 0.1 mm grid over the paraxial plane +- ``span_mm``, the crossing linearly
-    interpolated. Raises ``ValueError`` when the target is not reached inside the span.
+    The scale on a 1 mm grid over the paraxial plane +- ``span_mm`` brackets the crossing nearest
+    the paraxial plane; a straight line fitted to the scale at 11 film positions across the bracket
+    is solved for the target (the peak jumps between neighbouring caustics as the film
+    moves; a root finder would land on a jump). Raises ``ValueError`` when the target is not reached
+    inside the span. Cached per lens object and arguments.
     """
     from .paraxial import paraxial_image
 
-    b = _Bundle(lens, scale_field_deg, object_distance_mm, wavelength_nm, n_pupil, seed)
-    t = np.tan(np.deg2rad(scale_field_deg))
+    fields = tuple(float(f) for f in scale_fields_deg)
+    key = ("scale", id(lens), lens.name, float(target_scale_mm), float(object_distance_mm), fields,
+           float(wavelength_nm), int(n_pupil), float(pixel_pitch_um), float(span_mm), int(seed))
+    if key in _MAPPING_CACHE:
+        return _MAPPING_CACHE[key]
+    bundles = [_Bundle(lens, f, object_distance_mm, wavelength_nm, n_pupil, seed + k) for k, f in enumerate(fields)]
     z_par = paraxial_image(lens, object_distance_mm, wavelength_nm)[0]
-    zs = np.arange(z_par - span_mm, z_par + span_mm + 1e-9, 0.1)
+
+    def scale(z):
+        return peak_scale_mm(fields, [b.peak(z, pixel_pitch_um).y_mm for b in bundles])
+
+    zs = np.arange(z_par - span_mm, z_par + span_mm + 1e-9, 1.0)
     zs = zs[zs > lens.last_vertex_z_mm + 0.05]
-    sc = np.array([abs(b.peak(z, pixel_pitch_um).y_mm) / t for z in zs])
-    d = sc - target_scale_mm
+    d = np.array([scale(z) for z in zs]) - target_scale_mm
     k = np.nonzero(np.sign(d[:-1]) != np.sign(d[1:]))[0]
     if len(k) == 0:
+        sc = d + target_scale_mm
         raise ValueError(f"lens {lens.name!r}: peak scale {sc.min():.3f}-{sc.max():.3f} mm over film z "
                          f"{zs[0]:.2f}-{zs[-1]:.2f} mm never reaches target_scale_mm={target_scale_mm:.3f}")
     i = int(k[np.argmin(np.abs(zs[k] - z_par))])
-    z = zs[i] - d[i] * (zs[i + 1] - zs[i]) / (d[i + 1] - d[i])
-    got = abs(b.peak(z, pixel_pitch_um).y_mm) / t
-    return _result(lens, z, "scale", got, object_distance_mm, (scale_field_deg,), (1.0,), wavelength_nm,
-                   {"target_scale_mm": float(target_scale_mm), "scale_mm": float(got),
-                    "scale_px": float(got / (pixel_pitch_um * 1e-3)), "pixel_pitch_um": pixel_pitch_um,
-                    "n_pupil": n_pupil})
+    zf = np.linspace(zs[i], zs[i + 1], 11)
+    slope, icpt = np.polyfit(zf, [scale(x) - target_scale_mm for x in zf], 1)
+    z = float(-icpt / slope)
+    got = scale(z)
+    res = _result(lens, z, "scale", got, object_distance_mm, fields, (1.0,) * len(fields), wavelength_nm,
+                  {"target_scale_mm": float(target_scale_mm), "scale_mm": float(got),
+                   "scale_px": float(got / (pixel_pitch_um * 1e-3)), "pixel_pitch_um": pixel_pitch_um,
+                   "n_pupil_per_field": n_pupil, "line_fit_slope": float(slope)})
+    _MAPPING_CACHE[key] = res
+    return res

@@ -1,4 +1,6 @@
 """``python -m simcapture.optics report LENS``: first-order data, focus, spots, distortion, zones, mesh.
+``python -m simcapture.optics calibrate LENS``: the lens against the prototype's measured facts (scale,
+distortion at the crop, peak energy over the field, peak-zone f-number; :mod:`.calibration`).
 
 ``LENS`` is a preset name (``simcapture.optics.LENSES``) or a prescription JSON file
 (``lens.lens_from_dict``). Preset overrides: ``--set zone_depth_mm=0.1 --set orientation=literal``.
@@ -136,6 +138,26 @@ def _print_table(r: dict) -> None:
               f" (tolerance {m['sag_tolerance_mm'] * 1e3:g} um), built in {m['build_time_s']:.2f} s")
 
 
+def _print_calibration(r: dict) -> None:
+    from .calibration import PROTOTYPE
+
+    print(f"lens {r['lens']} (orientation {r['orientation']}, stop z {r['stop_z_mm']:g} mm, "
+          f"D {r['stop_diameter_mm']:g} mm, zone depth {r['zone_depth_mm']}) at film z = {r['sensor_z_mm']:.3f} mm, "
+          f"{r['wavelength_nm']:g} nm, PSF peak")
+    print(f"  scale (peak at 5 deg): {r['scale_px']:.1f} px ({r['scale_err_pct']:+.2f} % vs the prototype's "
+          f"mean fx, fy {PROTOTYPE.mean_f_px:.1f} px)")
+    print("  field (deg)         " + " ".join(f"{f:7.1f}" for f in r["fields_deg"]))
+    print("  distortion (%)      " + " ".join(f"{x:7.2f}" for x in r["distortion_pct"]))
+    print("  prototype k1,k2 (%) " + " ".join(f"{x:7.2f}" for x in r["prototype_distortion_pct"]))
+    print("  peak 5x5 px (%)     " + " ".join(f"{100 * x:7.2f}" for x in r["peak_energy"]))
+    print("  crop residual (px): " + ", ".join(f"{k} {v:.1f}" for k, v in r["crop_residual_px"].items())
+          + f" (RMS {r['crop_residual_rms_px']:.1f}); with fx != fy: "
+          + ", ".join(f"{k} {v:.1f}" for k, v in r["crop_residual_fxfy_px"].items()))
+    print(f"  peak energy at 20 / 25 deg over the axis: {r['peak_ratio_20']:.2f} / {r['peak_ratio_25']:.2f}; "
+          f"peak-zone f/{r['peak_zone']['f_number']:.1f} (prototype: effective f/{PROTOTYPE.f_number_effective})")
+    print(f"  {r['seconds']:.1f} s")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m simcapture.optics", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -148,6 +170,13 @@ def main(argv=None) -> int:
     rp.add_argument("--n-pupil", type=int, default=3000)
     rp.add_argument("--no-mesh", action="store_true")
     rp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="preset override")
+    cp = sub.add_parser("calibrate", help="compare a lens with the prototype's calibration (PSF peak)")
+    cp.add_argument("lens", help=f"preset ({', '.join(LENSES)}) or a prescription .json")
+    cp.add_argument("--sensor-z-mm", type=float, default=None,
+                    help="film z (default: where the peak's scale equals the prototype's mean fx, fy)")
+    cp.add_argument("--rays", type=int, default=100_000, help="pupil rays per field")
+    cp.add_argument("--json", action="store_true", help="machine-readable output")
+    cp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="preset override")
     args = ap.parse_args(argv)
     overrides = {}
     for kv in args.set:
@@ -157,12 +186,22 @@ def main(argv=None) -> int:
         overrides[k] = _parse_value(v)
     try:
         lens = load_lens(args.lens, overrides)
-        rep = lens_report(lens, args.object_distance_mm, args.sag_tolerance_mm, n_pupil=args.n_pupil,
-                          mesh=not args.no_mesh)
+        if args.cmd == "calibrate":
+            from .calibration import evaluate_configuration
+
+            t0 = time.perf_counter()
+            rep = evaluate_configuration(lens, sensor_z_mm=args.sensor_z_mm, n_pupil=args.rays,
+                                         n_pupil_scale=args.rays)
+            rep["seconds"] = time.perf_counter() - t0
+        else:
+            rep = lens_report(lens, args.object_distance_mm, args.sag_tolerance_mm, n_pupil=args.n_pupil,
+                              mesh=not args.no_mesh)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
+    if args.cmd == "calibrate" and not args.json:
+        _print_calibration(rep)
+    elif args.json:
         print(json.dumps(rep, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     else:
         _print_table(rep)

@@ -164,13 +164,19 @@ def _exit_aperture(lens, sensor_z_mm: float, film_half_diag_mm: float) -> tuple[
 
 
 def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavelength_nm: float,
-                      rho_max_mm: float, n_fields: int = 33, n_pupil: int = 2000) -> dict:
-    """Display radius -> film radius of the image point (PSF peak), by the numpy tracer.
+                      rho_max_mm: float, n_fields: int = 33, n_pupil: int = 20_000) -> dict:
+    """Display radius -> film radius of the image point, by the numpy tracer (both increasing).
 
-    Rays from the object point ``(0, rho, -object_distance)`` aimed at an area-uniform pattern on
-    the stop disc are traced through the lens; the Fresnel-weighted median of their crossings of
-    the film plane is the image point (film coordinates are inverted: r_film = -y). Returns
-    ``rho_mm`` and ``r_film_mm`` (both increasing), ``transmitted`` (mean weight) per field.
+    Rays from the object point ``(0, rho, -object_distance)`` aimed at seeded uniform points on the
+    stop disc are traced through the lens; the Fresnel-weighted median of their crossings of the film
+    plane is the image point (film coordinates are inverted: r_film = -y). Returns ``rho_mm`` and
+    ``r_film_mm``, ``transmitted`` (mean weight) per field.
+
+    Known bias (issue "Capture fidelity", item 3): the median is not the PSF peak
+    (:mod:`simcapture.optics.peak`). In the literal orientation it lies 0.07 / 0.41 / 0.78 mm outside
+    the peak at 5 / 20 / 25 deg. The global peak jumps between competing caustics from field to field
+    (up to ~0.2 mm at 40k rays), so a smooth GT remap fitted to it misfits by 20-60 um RMS, worse than
+    the median's smooth curve; the peak-based mapping needs a branch-consistent estimator first.
     """
     rho = np.linspace(0.0, max(rho_max_mm, 1e-3), n_fields)
     if lens.kind == "pinhole":
@@ -179,10 +185,10 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
     if lens.kind == "ideal":
         # the chief ray through the lens centre is undeviated: r = rho * s / o at any film distance
         return {"rho_mm": rho, "r_film_mm": rho * sensor_z_mm / object_distance_mm, "method": "ideal chief ray"}
-    from simcapture.optics.focus import pupil_disk
+    from simcapture.optics.focus import random_pupil_disk
     from simcapture.optics.trace import trace_rays
 
-    pupil = pupil_disk(n_pupil) * (0.5 * lens.stop.diameter_mm)
+    pupil = random_pupil_disk(n_pupil, 0) * (0.5 * lens.stop.diameter_mm)
     r_out, trans = [], []
     for y0 in rho:
         o = np.array([0.0, y0, -object_distance_mm])
@@ -196,8 +202,6 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
             r_out.append(np.nan)
             trans.append(0.0)
             continue
-        # the PSF peak (Fresnel-weighted median), not the centroid: the thin plate's wide tail would
-        # drag a centroid around (DESIGN.md: the lens is used for its peak)
         o_ = np.argsort(xy[:, 1])
         cw = np.cumsum(w[o_])
         r_out.append(-float(xy[o_, 1][np.searchsorted(cw, 0.5 * cw[-1])]))
@@ -205,7 +209,8 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
     r_out = np.asarray(r_out)
     ok = np.isfinite(r_out)
     return {"rho_mm": rho[ok], "r_film_mm": r_out[ok], "transmitted": np.asarray(trans)[ok],
-            "method": f"Fresnel-weighted median (PSF peak) of {n_pupil} stop rays at {wavelength_nm} nm"}
+            "method": f"Fresnel-weighted median of {n_pupil} seeded uniform stop rays at {wavelength_nm} nm "
+                      f"(not the PSF peak: see chief_ray_mapping)"}
 
 
 def _fit_gt_distortion(mapping: dict, v_mm: float, o_mm: float, mode: str, r_max_mm: float) -> dict:
@@ -235,8 +240,10 @@ def _fit_gt_distortion(mapping: dict, v_mm: float, o_mm: float, mode: str, r_max
     g_fit = g0 * (1 + k1 * rr ** 2 + k2 * rr ** 4 + k3 * rr ** 6)
     # (g_fit - g) r is the error of the remapped film point; through the ideal lens and back onto the
     # real film its scale is ~1 (both magnifications ~ v/o), so it is the film misalignment
-    resid_um = float(np.max(np.abs((g_fit - g) * rr)) * 1e3) if len(rr) else 0.0
+    err = np.abs((g_fit - g) * rr) * 1e3
+    resid_um = float(np.max(err)) if len(err) else 0.0
     return {"mode": mode, "g0": g0, "k1": k1, "k2": k2, "k3": k3, "fit_max_error_um": resid_um,
+            "fit_rms_error_um": float(np.sqrt(np.mean(err ** 2))) if len(err) else 0.0,
             "distortion_at_edge_percent": float((g[-1] / g0_par - 1) * 100) if len(g) else 0.0}
 
 

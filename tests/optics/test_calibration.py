@@ -11,7 +11,8 @@ import pytest
 
 from simcapture.optics import get_lens
 from simcapture.optics.calibration import PROTOTYPE, crop_points_px, evaluate_configuration, prototype_distortion_pct
-from simcapture.optics.peak import field_peak_focus, peak_from_points, psf_peak, scale_focus
+from simcapture.optics.peak import (SCALE_FIELDS_DEG, field_peak_focus, peak_from_points, peak_scale_mm, psf_peak,
+                                    scale_focus)
 from simcapture.render.params import resolve_params
 from simcapture.render.scene import _focus
 
@@ -36,9 +37,10 @@ def test_default_is_table1_literal_focused_by_the_prototype_scale(default_film):
 
 def test_default_scale_and_distortion_match_the_prototype(default_film):
     lens, z, _ = default_film
-    pk = {f: psf_peak(lens, f, z, wavelength_nm=550.0, n_pupil=200_000, seed=7) for f in (5.0, 20.0, 25.0)}
+    fields = SCALE_FIELDS_DEG + (20.0, 25.0)
+    pk = {f: psf_peak(lens, f, z, wavelength_nm=550.0, n_pupil=100_000, seed=70 + k) for k, f in enumerate(fields)}
     pitch = PROTOTYPE.pixel_pitch_um * 1e-3
-    scale = abs(pk[5.0].y_mm) / np.tan(np.deg2rad(5.0))
+    scale = peak_scale_mm(SCALE_FIELDS_DEG, [pk[f].y_mm for f in SCALE_FIELDS_DEG])
     assert scale / pitch == pytest.approx(PROTOTYPE.mean_f_px, rel=0.005)    # 7294 px +- 0.5 %
     for f in (20.0, 25.0):
         ours = abs(pk[f].y_mm) / (scale * np.tan(np.deg2rad(f))) - 1.0
