@@ -160,7 +160,7 @@ def main(argv=None):
                         "peak_energy_at_field_peak": at_fp["peak_energy"]}
     elapsed = time.perf_counter() - t0
     a_e, b_e = np.asarray(chosen["A (10 mm)"]["peak_energy"]), np.asarray(chosen["B (3 mm)"]["peak_energy"])
-    summary = {"criterion": "film distance: peak scale at 5 deg = mean(fx, fy) = %.1f px; configuration: smallest RMS "
+    summary = {"criterion": "film distance: peak scale (median of |y|/tan over 3-7 deg) = mean(fx, fy) = %.1f px; configuration: smallest RMS "
                             "distortion residual at the crop's corners/edge midpoints among those with peak energy at "
                             "20 and 25 deg >= 1/8 of the axis, at the paper's clear aperture (23.5 mm stop, f/1.8)" % PROTOTYPE.mean_f_px,
                "prototype": {"fx_px": PROTOTYPE.fx_px, "fy_px": PROTOTYPE.fy_px, "k1": PROTOTYPE.k1, "k2": PROTOTYPE.k2},

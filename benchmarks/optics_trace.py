@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python benchmarks/optics_trace.py [--rays 200000] [--repeats 3]``.
 Writes ``benchmarks/results/optics_trace.json``.
 
-Tracer: the Peng 2019 10 mm design (two even aspheres, scene-facing orientation), PMMA index at
+Tracer: the Peng 2019 10 mm design (two even aspheres, Table 1 read literally), PMMA index at
 587.56 nm as a constant in both, rays from an object point at 1200 mm and 10 deg field to an
 area-uniform pattern on the 23.5 mm stop. Both trace the same origins/directions to the same image
 plane; optiland's ``SurfaceGroup.trace`` (numpy backend) also passes its object and image surfaces,

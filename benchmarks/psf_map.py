@@ -2,7 +2,8 @@
 
 Run: ``python benchmarks/psf_map.py [--rays-per-psf 65536]``; writes ``benchmarks/results/psf_map.json``.
 
-1. The map the fast path uses: ``peng2019_3mm_folded`` (deep Fresnel, 23.5 mm), focused by peak energy,
+1. The map the fast path uses: ``peng2019_3mm_folded`` (deep Fresnel, 23.5 mm, Table 1 read literally), film
+   at the prototype's scale (the scenes' default, ``simcapture.optics.peak.scale_focus``),
    display at 1200 mm, 9 display heights from the axis to the 26.5° half-diagonal field, 8 bands of
    37.5 nm from 400 to 700 nm (centre wavelengths). Timed with the Mitsuba mesh tracer (what the fast
    path uses) and the exact numpy tracer, with rays traced per second.
@@ -29,7 +30,8 @@ import numpy as np
 
 from simcapture.io import write_json
 from simcapture.optics import get_lens
-from simcapture.optics.focus import best_focus
+from simcapture.optics.calibration import PROTOTYPE
+from simcapture.optics.peak import scale_focus
 from simcapture.psf.maps import compute_psf_map, splat_bilinear
 
 D_MM = 1200.0
@@ -106,7 +108,7 @@ def main(argv=None) -> dict:
     from simcapture.psf.mitsuba_trace import MitsubaMeshTracer
 
     folded = get_lens("peng2019_3mm_folded")
-    z_f = best_focus(folded, D_MM, criterion="peak").sensor_z_mm
+    z_f = scale_focus(folded, PROTOTYPE.mean_f_mm, D_MM, wavelength_nm=550.0).sensor_z_mm  # the scenes' default film
     t0 = time.perf_counter()
     mesh_tracer = MitsubaMeshTracer(folded, exit_aperture_z_mm=folded.last_vertex_z_mm, exit_aperture_diameter_mm=23.5)
     t_build = time.perf_counter() - t0
@@ -131,7 +133,7 @@ def main(argv=None) -> dict:
 
     # 2. same problem, unfolded prescription: simcapture vs optiland
     lens = get_lens("peng2019_3mm")
-    z = best_focus(lens, D_MM, criterion="peak").sensor_z_mm
+    z = scale_focus(lens, PROTOTYPE.mean_f_mm, D_MM, wavelength_nm=550.0).sensor_z_mm
     t0 = time.perf_counter()
     ms = compute_psf_map(lens, sensor_z_mm=z, object_distance_mm=D_MM, field_heights_mm=heights[1:],
                          wavelengths_nm=WAVELENGTHS_NM, rays_per_psf=args.rays_per_psf)

@@ -5,7 +5,7 @@ solvers, Fresnel folding and tessellation (pure numpy, float64; Mitsuba is impor
 Quick use::
 
     from simcapture.optics import get_lens, LENSES, get_material
-    lens = get_lens("peng2019_3mm_folded")          # orientation="scene_asphere" (default) | "literal"
+    lens = get_lens("peng2019_3mm_folded")          # orientation="literal" (default) | "scene_asphere" (*_turned)
     from simcapture.optics.trace import trace_rays
     from simcapture.optics.paraxial import paraxial
     from simcapture.optics.focus import best_focus

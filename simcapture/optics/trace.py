@@ -533,7 +533,9 @@ def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> Trac
         alive[idx] = live
         if hasattr(s.geometry, "breakpoints_mm"):
             _folded_reinteractions(s, n1, n2, p, d, weight, alive, clipped, stray, opl)
-    if lens.stop.z_mm > lens.last_vertex_z_mm:
+    # a stop on or behind the last vertex plane: rays leave a surface that sags toward the scene (z <
+    # vertex) before they cross it, so no segment above met it (>=: a stop exactly at the vertex plane)
+    if lens.stop.z_mm >= lens.last_vertex_z_mm:
         _check_stop(lens, p, p, d, alive, clipped, final=True)
     weight = np.where(alive, weight, 0.0)
     n_out = lens.surfaces[-1].material_after.n(wavelength_nm)

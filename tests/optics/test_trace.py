@@ -188,3 +188,18 @@ def test_folded_intersection_matches_dense_scan():
         t_ref_hi = ts[np.arange(len(ts)), first]
         inside = (t >= t_ref_lo - 1e-9) & (t <= t_ref_hi + 1e-9)
         assert inside[hit].mean() > 0.995  # (a ray may graze a crest between two scan samples)
+
+
+def test_stop_at_the_last_vertex_plane_clips():
+    # literal 10 mm design: the back surface sags toward the scene, so rays leave it before they reach
+    # its vertex plane z = 10; a stop there must still clip (it was silently ignored: D = 8 and 23.5 mm
+    # gave the same rays)
+    from simcapture.optics.focus import trace_field
+
+    frac = {}
+    for dia in (8.0, 23.5):
+        lens = get_lens("peng2019_10mm_folded", stop_z_mm=10.0, stop_diameter_mm=dia)
+        tr = trace_field(lens, 5.0, LAM, 1200.0, 4000)
+        frac[dia] = tr.alive.mean()
+        assert np.all(np.hypot(*tr.at_z(10.0)[tr.alive].T) <= 0.5 * dia * (1 + 1e-9))
+    assert frac[8.0] < 0.5 * frac[23.5]
