@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from simcapture.io import atomic_path, write_json  # noqa: E402
+from simcapture.io import atomic_path, read_json, write_json  # noqa: E402
 from simcapture.optics import get_lens  # noqa: E402
 from simcapture.optics.calibration import PROTOTYPE, evaluate_configuration  # noqa: E402
 
@@ -111,43 +111,66 @@ def main(argv=None):
     ap.add_argument("--rays", type=int, default=100_000, help="pupil rays per field")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--quick", action="store_true", help="a smaller grid (3 stop diameters, one zone depth)")
+    ap.add_argument("--reselect", action="store_true",
+                    help="no grid: select, estimate noise and report from the results JSON already written")
     a = ap.parse_args(argv)
     cfgs = list(configurations(a.quick))
     t0 = time.perf_counter()
-    results = []
-    with ProcessPoolExecutor(a.workers) as ex:
-        futs = [ex.submit(run_one, c, a.rays) for c in cfgs]
-        for k, fu in enumerate(as_completed(futs), 1):
-            results.append(fu.result())
-            el = time.perf_counter() - t0
-            print(f"\r[{k}/{len(cfgs)}] {el:.0f} s, {k / el:.2f} configs/s, ETA {(len(cfgs) - k) * el / k:.0f} s",
-                  end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+    if a.reselect:  # selection and reports only, on the grid results already written
+        results = read_json(OUT / "lens_calibration.json")["results"]
+    else:
+        results = []
+        with ProcessPoolExecutor(a.workers) as ex:
+            futs = [ex.submit(run_one, c, a.rays) for c in cfgs]
+            for k, fu in enumerate(as_completed(futs), 1):
+                results.append(fu.result())
+                el = time.perf_counter() - t0
+                print(f"\r[{k}/{len(cfgs)}] {el:.0f} s, {k / el:.2f} configs/s, ETA {(len(cfgs) - k) * el / k:.0f} s",
+                      end="", file=sys.stderr, flush=True)
+        print(file=sys.stderr)
     results.sort(key=lambda r: (r["config"]["name"], r["config"]["orientation"], r["config"]["stop_z_mm"],
                                 r["config"]["stop_diameter_mm"], r["config"]["zone_depth_mm"]))
     ok = [r for r in results if "error" not in r and r["config"]["orientation"] == "literal"]
-    chosen, unconstrained = {}, {}
+
+    def lens_of(c):
+        return get_lens(c["name"], **{k: v for k, v in c.items() if k != "name"})
+
+    def seeds_std(r):
+        """Monte Carlo std of a row's figures: the same evaluation with 2 more seeds (independent rays)."""
+        reps = [r] + [evaluate_configuration(lens_of(r["config"]), n_pupil=a.rays, n_pupil_scale=a.rays, seed=s)
+                      for s in (1, 2)]
+        out = {k: float(np.std([x[k] for x in reps], ddof=1)) for k in
+               ("sensor_z_mm", "scale_px", "crop_residual_rms_px", "distortion_rel_err_20", "distortion_rel_err_25",
+                "peak_ratio_20", "peak_ratio_25")}
+        out["peak_energy_0"] = float(np.std([x["peak_energy"][0] for x in reps], ddof=1))
+        return out
+
+    chosen, unconstrained, baseline, noise = {}, {}, {}, {}
     for label, name in LENSES.items():
-        # criterion: smallest crop distortion residual among configurations that keep a peak at 20 and 25
-        # deg, at the paper's clear aperture (f/1.8: the 23.5 mm stop); the best at any stop is reported too
+        # candidates: the paper's clear aperture (f/1.8: the 23.5 mm stop), a peak at 20 and 25 deg >= 1/8 of
+        # the axis. The best candidate (smallest crop residual) replaces the baseline (stop at the lens,
+        # zone depth 0.2 mm) only if it is better by more than 3 standard errors of the paired difference
+        # (3 sqrt(2) x the baseline's seed-to-seed std): the residual jumps where a field's peak switches
+        # caustic, so small differences are not evidence
         rs = [r for r in ok if r["config"]["name"] == name and r["peak_ratio_20"] >= 0.125 and r["peak_ratio_25"] >= 0.125]
         unconstrained[label] = min(rs, key=lambda r: r["crop_residual_rms_px"])
-        chosen[label] = min((r for r in rs if r["config"]["stop_diameter_mm"] == CLEAR_APERTURE_MM),
-                            key=lambda r: r["crop_residual_rms_px"])
+        cand = [r for r in rs if r["config"]["stop_diameter_mm"] == CLEAR_APERTURE_MM]
+        best = min(cand, key=lambda r: r["crop_residual_rms_px"])
+        base = next(r for r in ok if r["config"]["name"] == name and r["config"]["stop_z_mm"] == 0.0
+                    and r["config"]["stop_diameter_mm"] == CLEAR_APERTURE_MM and r["config"]["zone_depth_mm"] == 0.2)
+        baseline[label] = base
+        nb = seeds_std(base)
+        margin = 3.0 * np.sqrt(2.0) * nb["crop_residual_rms_px"]
+        adopt = base["crop_residual_rms_px"] - best["crop_residual_rms_px"] > margin
+        chosen[label] = best if adopt else base
+        noise[label] = seeds_std(best) if adopt else nb
+        noise[label]["baseline_crop_residual_std_px"] = nb["crop_residual_rms_px"]
+        noise[label]["adopt_margin_px"] = float(margin)
+        noise[label]["best_candidate"] = best["config"] | {"crop_residual_rms_px": best["crop_residual_rms_px"]}
+        noise[label]["adopted"] = bool(adopt)
     # the field-peak focus of each chosen configuration (reported next to the scale focus)
     from simcapture.optics.peak import field_peak_focus
 
-    # Monte Carlo noise of the chosen configurations' figures: the same evaluation with 2 more seeds
-    # (independent pupil rays for the scale focus and every field)
-    noise = {}
-    for label, r in chosen.items():
-        c = r["config"]
-        lens = get_lens(c["name"], **{k: v for k, v in c.items() if k != "name"})
-        reps = [r] + [evaluate_configuration(lens, n_pupil=a.rays, n_pupil_scale=a.rays, seed=s) for s in (1, 2)]
-        noise[label] = {k: float(np.std([x[k] for x in reps], ddof=1)) for k in
-                        ("sensor_z_mm", "scale_px", "crop_residual_rms_px", "distortion_rel_err_20",
-                         "distortion_rel_err_25", "peak_ratio_20", "peak_ratio_25")}
-        noise[label]["peak_energy_0"] = float(np.std([x["peak_energy"][0] for x in reps], ddof=1))
     focus = {}
     for label, r in chosen.items():
         c = r["config"]
@@ -162,7 +185,9 @@ def main(argv=None):
     a_e, b_e = np.asarray(chosen["A (10 mm)"]["peak_energy"]), np.asarray(chosen["B (3 mm)"]["peak_energy"])
     summary = {"criterion": "film distance: peak scale (median of |y|/tan over 3-7 deg) = mean(fx, fy) = %.1f px; configuration: smallest RMS "
                             "distortion residual at the crop's corners/edge midpoints among those with peak energy at "
-                            "20 and 25 deg >= 1/8 of the axis, at the paper's clear aperture (23.5 mm stop, f/1.8)" % PROTOTYPE.mean_f_px,
+                            "20 and 25 deg >= 1/8 of the axis, at the paper's clear aperture (23.5 mm stop, f/1.8); it replaces the "
+                            "baseline (stop at the lens, zone depth 0.2 mm) only if better by > 3 sqrt(2) x the baseline's "
+                            "seed-to-seed std" % PROTOTYPE.mean_f_px,
                "prototype": {"fx_px": PROTOTYPE.fx_px, "fy_px": PROTOTYPE.fy_px, "k1": PROTOTYPE.k1, "k2": PROTOTYPE.k2},
                "chosen": {k: r["config"] | {"sensor_z_mm": r["sensor_z_mm"]} for k, r in chosen.items()},
                "best_any_stop": {k: r["config"] | {"sensor_z_mm": r["sensor_z_mm"],
@@ -186,6 +211,13 @@ def main(argv=None):
           "pupil zone holding 90 % of the rays within 1 px of the on-axis peak. "
           f"{len(cfgs)} configurations in {elapsed:.0f} s on {a.workers} workers.", "", "## Chosen", ""]
     md += [hdr] + [table_row(r) for r in chosen.values()]
+    md += ["", "Baseline (stop at the lens, 23.5 mm, zone depth 0.2 mm) and the decision:", "", hdr]
+    md += [table_row(r) for r in baseline.values()]
+    md += [""] + [f"- {k}: best candidate {v['best_candidate']['stop_z_mm']:g} mm / {v['best_candidate']['stop_diameter_mm']:g} mm"
+                  f" / zone {v['best_candidate']['zone_depth_mm']:g} mm at {v['best_candidate']['crop_residual_rms_px']:.1f} px"
+                  f" vs baseline {baseline[k]['crop_residual_rms_px']:.1f} px (margin {v['adopt_margin_px']:.1f} px from the "
+                  f"baseline's std {v['baseline_crop_residual_std_px']:.1f} px): "
+                  + ("adopted" if v["adopted"] else "not significant, baseline kept") for k, v in noise.items()]
     md += ["", "Best at any stop diameter (not the default: the paper states a clear aperture of f/1.8):", "", hdr]
     md += [table_row(r) for r in unconstrained.values()]
     md += ["", "Monte Carlo noise of the chosen rows (std over 3 seeds of independent pupil rays): "

@@ -48,7 +48,7 @@ from typing import Callable
 
 from .lens import Lens, build_lens, flip_prescription, lens_from_dict
 
-__all__ = ["DATA_LENSES", "LENSES", "get_lens", "ORIENTATIONS", "DEFAULT_FOLD"]
+__all__ = ["DATA_LENSES", "LENSES", "get_lens", "ORIENTATIONS", "DEFAULT_FOLD", "CALIBRATED"]
 
 ORIENTATIONS = ("literal", "scene_asphere")
 
@@ -90,13 +90,25 @@ DATA_LENSES: dict[str, dict] = {
 }
 
 
+#: the folded presets' unpublished parameters in the literal orientation, as the calibration study chose
+#: them (``benchmarks/lens_calibration.py``, criterion in :mod:`.calibration`): the stop position and zone
+#: depth that reproduce the prototype's distortion best at the paper's 23.5 mm clear aperture
+CALIBRATED = {"peng2019_3mm": {"stop_z_mm": -5.0, "zone_depth_mm": 0.4},
+              "peng2019_10mm": {"stop_z_mm": 10.0, "zone_depth_mm": 0.4}}
+
+
 def _peng(key: str, *, folded: bool, orientation: str = "literal", semi_aperture_mm: float | None = None,
-          stop_z_mm: float = 0.0, stop_diameter_mm: float | None = None, material: str = "PMMA",
+          stop_z_mm: float | None = None, stop_diameter_mm: float | None = None, material: str = "PMMA",
           zone_depth_mm: float | None = None, n_zones: int | None = None, zone_width_mm: float | None = None,
           draft_deg: float | None = None, fillet_radius_mm: float | None = None) -> Lens:
     if orientation not in ORIENTATIONS:
         raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
     data = DATA_LENSES[key]
+    cal = CALIBRATED[key] if (folded and orientation == "literal") else {}
+    if stop_z_mm is None:
+        stop_z_mm = cal.get("stop_z_mm", 0.0)
+    if zone_depth_mm is None and n_zones is None and zone_width_mm is None:
+        zone_depth_mm = cal.get("zone_depth_mm")
     if semi_aperture_mm is None:
         semi_aperture_mm = 11.75 if (folded or key != "peng2019_3mm") else 10.0
     surfaces = []

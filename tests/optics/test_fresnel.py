@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from simcapture.optics import LensDataError, get_lens
+from simcapture.optics.presets import CALIBRATED
 from simcapture.optics.fresnel import fold_surface
 from simcapture.optics.surfaces import EvenAsphere
 from simcapture.optics.trace import trace_rays
@@ -92,7 +93,7 @@ def test_deep_zone_focus_offset():
     # literal orientation (flat side first): inside the plate an axial ray stays axial; zone k's
     # surface sits |h(r_k)| closer to the sensor than the unfolded asphere, with the same slope,
     # so its ray crosses the axis exactly |h(r_k)| later.
-    fl = get_lens("peng2019_3mm_folded", orientation="literal")
+    fl = get_lens("peng2019_3mm_folded", orientation="literal", zone_depth_mm=0.2)
     un = get_lens("peng2019_3mm", orientation="literal", semi_aperture_mm=11.2)
     g = fl.surfaces[1].geometry
     for z in g.zones()[1:10]:
@@ -139,8 +140,11 @@ def test_folded_presets_are_thin_plates():
         for o in ("scene_asphere", "literal"):
             lens = get_lens(name, orientation=o)
             assert lens.stop.diameter_mm == 23.5
+            # zone depth: the calibration study's 0.4 mm in the literal reading, 0.2 mm turned around
+            depth = CALIBRATED[name.removesuffix("_folded")]["zone_depth_mm"] if o == "literal" else 0.2
             folded = [s for s in lens.surfaces if s.is_folded]
-            assert folded and all(s.geometry.report()["max_depth_mm"] <= 0.2 + 1e-12 for s in folded)
+            assert folded and all(s.geometry.report()["max_depth_mm"] <= depth + 1e-12 for s in folded)
+            assert any(s.geometry.report()["max_depth_mm"] > 0.9 * depth for s in folded)
 
 
 def test_ray_near_a_crest_is_reflected_by_the_riser_inside_the_plate():

@@ -32,10 +32,10 @@ def test_chief_ray_passes_the_stop_centre_inside_the_lens():
 
 
 def test_distortion_sign_and_size():
-    # literal orientation, film near the prototype's scale (53 mm): chief-ray barrel distortion grows
-    # with the field (-0.53 / -2.22 / -4.45 % at 10 / 20 / 26.5 deg measured); the chief ray is not
-    # the PSF peak (simcapture.optics.peak), whose distortion is larger
-    lens = get_lens("peng2019_10mm_folded")
+    # literal orientation, stop at the lens, film near the prototype's scale (53 mm): chief-ray barrel
+    # distortion grows with the field (-0.53 / -2.22 / -4.45 % at 10 / 20 / 26.5 deg measured); the
+    # chief ray is not the PSF peak (simcapture.optics.peak), whose distortion is larger
+    lens = get_lens("peng2019_10mm_folded", stop_z_mm=0.0, zone_depth_mm=0.2)
     d = distortion(lens, F, 53.0)
     assert d.distortion_pct[0] == 0.0
     assert all(x < 0 for x in d.distortion_pct[1:]) and np.all(np.diff(d.distortion_pct) < 0)
@@ -44,6 +44,12 @@ def test_distortion_sign_and_size():
     assert abs(d.paraxial_scale_mm) == pytest.approx(43.6, abs=0.3)
     y = image_height(lens, [26.5], 53.0)
     assert y[0] == pytest.approx(d.image_height_mm[-1])
+    # the calibrated default puts A's stop at its back vertex: the chief ray through a rear stop bends
+    # outward (pincushion, +0.11 / +0.48 / +0.95 % measured), while its PSF peak stays barrel (-5.4 %
+    # at 25 deg, benchmarks/results/lens_calibration.md): the chief ray is no image point here
+    rear = distortion(get_lens("peng2019_10mm_folded"), F, 52.13)
+    assert get_lens("peng2019_10mm_folded").stop.z_mm == 10.0
+    assert all(x > 0 for x in rear.distortion_pct[1:]) and rear.distortion_pct[-1] < 2.0
 
 
 def test_relative_illumination_below_distortion_corrected_cos4():
