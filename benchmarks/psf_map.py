@@ -198,9 +198,21 @@ def main(argv=None) -> dict:
     for a in agree:
         print(f"  {a['field_mm']:7.1f} {a['image_height_mm_ours']:7.3f} {a['image_height_mm_optiland']:10.3f} "
               f"{a['rms_radius_um_ours']:11.1f} {a['rms_radius_um_optiland']:15.1f} {a['psf_l1_distance']:7.3f}")
-    write_json(args.out, out)
+    # optiland traces no ray to the film at the edge field of the literal reading (TIR and vignetting:
+    # NaN image height); JSON has no NaN, so such figures are written as null
+    write_json(args.out, _nan_to_none(out))
     print(f"wrote {args.out}")
     return out
+
+
+def _nan_to_none(x):
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_nan_to_none(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not np.isfinite(x):
+        return None
+    return x
 
 
 if __name__ == "__main__":

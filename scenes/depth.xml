@@ -45,18 +45,18 @@
     <default name="film_px_w" value="600"/>
     <default name="film_px_h" value="400"/>
     <default name="pixel_pitch_um" value="59.7"/>
-    <default name="sensor_z_mm" value="45.5576"/>
-    <default name="aperture_z_mm" value="3.0"/>
-    <default name="aperture_diameter_mm" value="23.5"/>
+    <default name="sensor_z_mm" value="46.2293"/>
+    <default name="aperture_z_mm" value="3"/>
+    <default name="aperture_diameter_mm" value="24.1064"/>
     <default name="focal_length_mm" value="43.6164"/>
-    <default name="gt_sensor_z_mm" value="44.7622"/>
-    <default name="gt_aperture_z_mm" value="-0.5"/>
+    <default name="gt_sensor_z_mm" value="39.7694"/>
+    <default name="gt_aperture_z_mm" value="-5.5"/>
     <default name="gt_aperture_diameter_mm" value="23.5"/>
     <default name="gt_focal_length_mm" value="43.6164"/>
-    <default name="gt_distortion_g0" value="1.0091018"/>      <!-- GT film-point remap g0 (1 + k1 r^2 + k2 r^4 + k3 r^6), r in mm -->
-    <default name="gt_distortion_k1" value="5.42525e-05"/>    <!-- mm^-2 -->
-    <default name="gt_distortion_k2" value="-1.42897e-06"/>   <!-- mm^-4 -->
-    <default name="gt_distortion_k3" value="5.82292e-09"/>    <!-- mm^-6 -->
+    <default name="gt_distortion_g0" value="1.02816"/>      <!-- GT film-point remap g0 (1 + k1 r^2 + k2 r^4 + k3 r^6), r in mm -->
+    <default name="gt_distortion_k1" value="3.44345e-05"/>    <!-- mm^-2 -->
+    <default name="gt_distortion_k2" value="5.55384e-07"/>   <!-- mm^-4 -->
+    <default name="gt_distortion_k3" value="-8.99172e-10"/>    <!-- mm^-6 -->
     <default name="display_half_w" value="298.863"/>
     <default name="display_half_h" value="199.242"/>
     <default name="display_z" value="-1200"/>

@@ -23,21 +23,24 @@ flat side of the 3 mm design faces the scene. ``"scene_asphere"`` turns the tabl
 strongly curved asphere toward the scene); the ``*_turned`` presets name it. The literal reading is
 the prototype (``benchmarks/lens_calibration.py``, criterion in :mod:`.calibration`): with the film
 at the prototype's scale (mean fx, fy = 7294 px) its PSF keeps a sharp peak at every field (5x5 px
-energy 2.4 % on axis, 1.2 % at 20 deg, 0.7 % at 25 deg, folded 3 mm design) and the peak's barrel
-distortion follows the calibrated k1/k2 curve (-2.9 / -4.9 % against -3.3 / -5.2 % at 20 / 25 deg,
-relative to 5 deg). Turned around, the lens is sharper on axis (14 %) but its peak is gone beyond
-~8 deg and its distortion is -0.3 % at 26 deg: a 16 deg lens, not the paper's 53 deg one. (An
+energy 4.4 % on axis, 1.1 % at 20 deg, 1.0 % at 25 deg, folded 3 mm design, calibrated default) and
+the peak's barrel distortion follows the calibrated k1/k2 curve (-3.07 / -5.37 % against -3.30 /
+-5.25 % at 20 / 25 deg, relative to 5 deg). Turned around, the lens is sharper on axis (14 %) but its
+peak is gone beyond ~8 deg and its distortion is +0.1 % at 25 deg: a 16 deg lens, not the paper's
+53 deg one. (An
 earlier version judged by the on-axis RMS spot and turned the lens around.) Surfaces keep their
 Table-1 names ("front", "back") in both orientations.
 
-Aperture stop (not published): a plane at ``stop_z_mm`` (default 0, at the lens' first vertex) of
-``stop_diameter_mm`` (default 23.5 mm, the clear aperture).
+Aperture stop (not published): a plane at ``stop_z_mm`` of ``stop_diameter_mm`` (default 23.5 mm,
+the clear aperture: the paper's f/1.8). Default position 0 (the lens' first vertex), except for the
+folded presets in the literal reading, which take the calibration study's choice (``CALIBRATED``):
+B (3 mm) 5 mm in front of the flat face, A (10 mm) at its back vertex plane.
 
-Folding (Fresnel) parameters of the ``_folded`` presets, not published, chosen here:
-``zone_depth_mm = 0.2`` (constant zone depth: ~17 zones on the 3 mm design's asphere, leaving a
->= 2.8 mm solid plate), ``draft_deg = 2`` (riser tilt for tool clearance) and
-``fillet_radius_mm = 0.016`` (the diamond tip's rounded valley, from the supplement). Override any
-of them: ``get_lens("peng2019_3mm_folded", zone_depth_mm=0.1)``.
+Folding (Fresnel) parameters of the ``_folded`` presets, not published: ``zone_depth_mm`` 0.4 mm in
+the literal reading (the calibration study's choice; ~9 zones on the 3 mm design's asphere, leaving
+a >= 2.6 mm solid plate) and 0.2 mm turned around (``DEFAULT_FOLD``), ``draft_deg = 2`` (riser tilt
+for tool clearance) and ``fillet_radius_mm = 0.016`` (the diamond tip's rounded valley, from the
+supplement). Override any of them: ``get_lens("peng2019_3mm_folded", zone_depth_mm=0.2, stop_z_mm=0)``.
 """
 
 from __future__ import annotations
@@ -147,9 +150,10 @@ def peng2019_3mm(**kw) -> Lens:
 
 
 def peng2019_3mm_folded(**kw) -> Lens:
-    """Peng 2019 3 mm design with its asphere folded (zone depth 0.2 mm, draft 2 deg, 16 um fillets), 23.5 mm.
+    """Peng 2019 3 mm design with its asphere folded (draft 2 deg, 16 um fillets), 23.5 mm stop.
 
-    Default ``orientation="literal"``: the flat side faces the scene, the folded asphere the sensor.
+    Default ``orientation="literal"``: the flat side faces the scene, the folded asphere the sensor;
+    zone depth 0.4 mm and the stop 5 mm in front of the flat face (``CALIBRATED``).
     """
     return _peng("peng2019_3mm", folded=True, **kw)
 
@@ -160,7 +164,8 @@ def peng2019_10mm(**kw) -> Lens:
 
 
 def peng2019_10mm_folded(**kw) -> Lens:
-    """Peng 2019 10 mm design, both aspheres folded (zone depth 0.2 mm). Default ``orientation="literal"``."""
+    """Peng 2019 10 mm design, both aspheres folded. Default ``orientation="literal"``, zone depth 0.4 mm,
+    the 23.5 mm stop at the back vertex plane (``CALIBRATED``)."""
     return _peng("peng2019_10mm", folded=True, **kw)
 
 
