@@ -144,7 +144,7 @@ def _print_calibration(r: dict) -> None:
     print(f"lens {r['lens']} (orientation {r['orientation']}, stop z {r['stop_z_mm']:g} mm, "
           f"D {r['stop_diameter_mm']:g} mm, zone depth {r['zone_depth_mm']}) at film z = {r['sensor_z_mm']:.3f} mm, "
           f"{r['wavelength_nm']:g} nm, PSF peak")
-    print(f"  scale (peak at 5 deg): {r['scale_px']:.1f} px ({r['scale_err_pct']:+.2f} % vs the prototype's "
+    print(f"  scale (peak, median over 3-7 deg): {r['scale_px']:.1f} px ({r['scale_err_pct']:+.2f} % vs the prototype's "
           f"mean fx, fy {PROTOTYPE.mean_f_px:.1f} px)")
     print("  field (deg)         " + " ".join(f"{f:7.1f}" for f in r["fields_deg"]))
     print("  distortion (%)      " + " ".join(f"{x:7.2f}" for x in r["distortion_pct"]))
@@ -174,7 +174,8 @@ def main(argv=None) -> int:
     cp.add_argument("lens", help=f"preset ({', '.join(LENSES)}) or a prescription .json")
     cp.add_argument("--sensor-z-mm", type=float, default=None,
                     help="film z (default: where the peak's scale equals the prototype's mean fx, fy)")
-    cp.add_argument("--rays", type=int, default=100_000, help="pupil rays per field")
+    cp.add_argument("--rays", type=int, default=100_000,
+                    help="pupil rays per field (fewer than ~100k: the peak at some fields flips between caustics)")
     cp.add_argument("--json", action="store_true", help="machine-readable output")
     cp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="preset override")
     args = ap.parse_args(argv)
