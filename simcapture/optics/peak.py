@@ -19,7 +19,7 @@ Estimator (:func:`psf_peak`)
 3. Convolve with a one-pixel box (``sub`` x ``sub`` bins, summed-area table): the irradiance a
    real pixel centred at each bin would collect. Its maximum is the peak (robust to the tail, which
    is ~100x lower per pixel); the reported position is refined below a bin by a parabola through
-   that maximum and its neighbours, per axis (0.02 px on a synthetic peak, tested).
+   that maximum and its neighbours, per axis (< 0.05 px on a synthetic peak, tested).
 4. The *peak energy* is the fraction of the launched energy (rays entering the stop, weight 1 each)
    that falls in a ``box_px`` x ``box_px`` pixel window centred on the peak (5x5 px by default, the
    figure the design notes and the calibration use).
@@ -30,9 +30,8 @@ folded 3 mm lens by 2.5 px between ray counts. Monte Carlo noise of the position
 rays (std over 4 seeds, folded 3 mm lens, literal, film 46.25 mm): 0.17 px at 5 deg, 0.06 px at 20
 deg, 0.04 px at 25 deg; of the 5x5 px energy ~2 % relative. Where the PSF has no distinct peak (the
 maximum one-pixel energy is below ``min_contrast`` x the 99th percentile of the window's lit
-pixels), the
-result says so (``has_peak = False``) and the position falls back to the weighted median of the
-rays (stated rule).
+pixels), the result says so (``has_peak = False``) and the position falls back to the weighted
+median of the rays (stated rule).
 """
 
 from __future__ import annotations
@@ -41,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .focus import field_rays
+from .focus import _weighted_median, field_rays
 from .lens import DESIGN_WAVELENGTH_NM, Lens
 from .trace import trace_rays
 
@@ -54,8 +53,8 @@ NATIVE_PITCH_UM = 5.97
 #: distortion is < 0.5 %, yet several, since the 3 mm design's peak at a single field can have two
 #: near-equal maxima ~20 um apart (its scale at 5 deg alone flips by 0.5 % between ray seeds)
 SCALE_FIELDS_DEG = (3.0, 4.0, 5.0, 6.0, 7.0)
-#: results of the expensive solvers, per lens object and arguments (the presets are cached objects)
-_MAPPING_CACHE: dict = {}
+#: results of the expensive solver (scale_focus), per lens object and arguments (presets are cached objects)
+_CACHE: dict = {}
 
 
 @dataclass(frozen=True)
@@ -74,12 +73,6 @@ class PeakResult:
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
-
-
-def _weighted_median(x, w):
-    o = np.argsort(x)
-    cw = np.cumsum(w[o])
-    return float(x[o][np.searchsorted(cw, 0.5 * cw[-1])])
 
 
 def _box_sum(h: np.ndarray, k: int) -> np.ndarray:
@@ -325,8 +318,8 @@ def scale_focus(lens: Lens, target_scale_mm: float, object_distance_mm: float = 
     fields = tuple(float(f) for f in scale_fields_deg)
     key = ("scale", id(lens), lens.name, float(target_scale_mm), float(object_distance_mm), fields,
            float(wavelength_nm), int(n_pupil), float(pixel_pitch_um), float(span_mm), int(seed))
-    if key in _MAPPING_CACHE:
-        return _MAPPING_CACHE[key]
+    if key in _CACHE:
+        return _CACHE[key]
     bundles = [_Bundle(lens, f, object_distance_mm, wavelength_nm, n_pupil, seed + k) for k, f in enumerate(fields)]
     z_par = paraxial_image(lens, object_distance_mm, wavelength_nm)[0]
 
@@ -350,5 +343,5 @@ def scale_focus(lens: Lens, target_scale_mm: float, object_distance_mm: float = 
                   {"target_scale_mm": float(target_scale_mm), "scale_mm": float(got),
                    "scale_px": float(got / (pixel_pitch_um * 1e-3)), "pixel_pitch_um": pixel_pitch_um,
                    "n_pupil_per_field": n_pupil, "line_fit_slope": float(slope)})
-    _MAPPING_CACHE[key] = res
+    _CACHE[key] = res
     return res
