@@ -117,7 +117,8 @@ def main(argv=None):
     cfgs = list(configurations(a.quick))
     t0 = time.perf_counter()
     if a.reselect:  # selection and reports only, on the grid results already written
-        results = read_json(OUT / "lens_calibration.json")["results"]
+        prev = read_json(OUT / "lens_calibration.json")
+        results, grid_s = prev["results"], prev["summary"].get("grid_seconds")
     else:
         results = []
         with ProcessPoolExecutor(a.workers) as ex:
@@ -128,6 +129,7 @@ def main(argv=None):
                 print(f"\r[{k}/{len(cfgs)}] {el:.0f} s, {k / el:.2f} configs/s, ETA {(len(cfgs) - k) * el / k:.0f} s",
                       end="", file=sys.stderr, flush=True)
         print(file=sys.stderr)
+        grid_s = time.perf_counter() - t0
     results.sort(key=lambda r: (r["config"]["name"], r["config"]["orientation"], r["config"]["stop_z_mm"],
                                 r["config"]["stop_diameter_mm"], r["config"]["zone_depth_mm"]))
     ok = [r for r in results if "error" not in r and r["config"]["orientation"] == "literal"]
@@ -196,7 +198,8 @@ def main(argv=None):
                "focus_criteria": focus,
                "mc_std_of_chosen_3_seeds": noise,
                "a_peak_over_b_by_field": dict(zip(chosen["A (10 mm)"]["fields_deg"], (a_e / b_e).tolist())),
-               "rays_per_field": a.rays, "configs": len(cfgs), "seconds": elapsed, "workers": a.workers}
+               "rays_per_field": a.rays, "configs": len(cfgs), "seconds": elapsed, "grid_seconds": grid_s,
+               "workers": a.workers}
     OUT.mkdir(parents=True, exist_ok=True)
     write_json(OUT / "lens_calibration.json", {"summary": summary, "results": results})
     hdr = ("| lens | orientation | stop z (mm) | stop D (mm) | zone depth (mm) | film z (mm) | scale (px) "
@@ -209,7 +212,8 @@ def main(argv=None):
           "at 20 / 25 deg. Peak: maximum of the one-pixel box-filtered ray histogram (550 nm, 1.2 m, "
           f"{a.rays} random pupil rays per field); energy in 5x5 px. Peak-zone f/#: focal length / diameter of the "
           "pupil zone holding 90 % of the rays within 1 px of the on-axis peak. "
-          f"{len(cfgs)} configurations in {elapsed:.0f} s on {a.workers} workers.", "", "## Chosen", ""]
+          f"{len(cfgs)} configurations: grid {grid_s if grid_s is None else round(grid_s)} s on {a.workers} workers, "
+          f"selection, noise seeds and focus criteria {elapsed - (0 if a.reselect else grid_s):.0f} s.", "", "## Chosen", ""]
     md += [hdr] + [table_row(r) for r in chosen.values()]
     md += ["", "Baseline (stop at the lens, 23.5 mm, zone depth 0.2 mm) and the decision:", "", hdr]
     md += [table_row(r) for r in baseline.values()]
