@@ -89,7 +89,7 @@ def plot(results, chosen, path):
     for r in results:
         if "error" not in r and r["config"]["orientation"] == "scene_asphere":
             ax[1].semilogy(r["fields_deg"], np.maximum(np.asarray(r["peak_energy"]) * 100, 1e-3), "x:",
-                           label=f"{r['config']['name']} turned around")
+                           label=f"{r['config']['name']} turned around (film at the prototype scale)")
     ax[0].set(xlabel="field (deg)", ylabel="peak distortion (%)", title="distortion of the PSF peak")
     ax[1].set(xlabel="field (deg)", ylabel="energy in 5x5 px (%)", title="peak energy (geometric, 550 nm)")
     for name in LENSES.values():
