@@ -173,8 +173,8 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
     ``r_film_mm``, ``transmitted`` (mean weight) per field.
 
     Known bias (issue "Capture fidelity", item 3): the median is not the PSF peak
-    (:mod:`simcapture.optics.peak`). In the literal orientation it lies 0.07 / 0.41 / 0.78 mm outside
-    the peak at 5 / 20 / 25 deg. The global peak jumps between competing caustics from field to field
+    (:mod:`simcapture.optics.peak`). For the calibrated default 3 mm lens it lies 0.05 / 0.25 / 0.60 mm
+    outside the peak at 5 / 20 / 25 deg. The global peak jumps between competing caustics from field to field
     (up to ~0.2 mm at 40k rays), so a smooth GT remap fitted to it misfits by 20-60 um RMS, worse than
     the median's smooth curve; the peak-based mapping needs a branch-consistent estimator first.
     """
