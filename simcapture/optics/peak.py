@@ -318,8 +318,9 @@ def scale_focus(lens: Lens, target_scale_mm: float, object_distance_mm: float = 
     fields = tuple(float(f) for f in scale_fields_deg)
     key = ("scale", id(lens), lens.name, float(target_scale_mm), float(object_distance_mm), fields,
            float(wavelength_nm), int(n_pupil), float(pixel_pitch_um), float(span_mm), int(seed))
-    if key in _CACHE:
-        return _CACHE[key]
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is lens:  # the object itself, not a later one that reuses its id
+        return hit[1]
     bundles = [_Bundle(lens, f, object_distance_mm, wavelength_nm, n_pupil, seed + k) for k, f in enumerate(fields)]
     z_par = paraxial_image(lens, object_distance_mm, wavelength_nm)[0]
 
@@ -343,5 +344,7 @@ def scale_focus(lens: Lens, target_scale_mm: float, object_distance_mm: float = 
                   {"target_scale_mm": float(target_scale_mm), "scale_mm": float(got),
                    "scale_px": float(got / (pixel_pitch_um * 1e-3)), "pixel_pitch_um": pixel_pitch_um,
                    "n_pupil_per_field": n_pupil, "line_fit_slope": float(slope)})
-    _CACHE[key] = res
+    if len(_CACHE) > 256:
+        _CACHE.clear()
+    _CACHE[key] = (lens, res)
     return res
