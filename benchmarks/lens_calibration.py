@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from simcapture.io import atomic_path, read_json, write_json  # noqa: E402
 from simcapture.optics import get_lens  # noqa: E402
 from simcapture.optics.calibration import PROTOTYPE, evaluate_configuration  # noqa: E402
+from simcapture.optics.peak import field_peak_focus  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
 LENSES = {"B (3 mm)": "peng2019_3mm_folded", "A (10 mm)": "peng2019_10mm_folded"}
@@ -49,11 +50,15 @@ def configurations(quick: bool):
         yield dict(name=name, orientation="scene_asphere", stop_z_mm=0.0, stop_diameter_mm=23.5, zone_depth_mm=0.2)
 
 
+def lens_of(cfg):
+    """The lens of a configuration row (``name`` plus preset overrides)."""
+    return get_lens(cfg["name"], **{k: v for k, v in cfg.items() if k != "name"})
+
+
 def run_one(cfg, rays):
     t0 = time.perf_counter()
-    kw = {k: v for k, v in cfg.items() if k != "name"}
     try:
-        r = evaluate_configuration(get_lens(cfg["name"], **kw), n_pupil=rays, n_pupil_scale=rays)
+        r = evaluate_configuration(lens_of(cfg), n_pupil=rays, n_pupil_scale=rays)
     except ValueError as exc:  # target scale not reachable
         r = {"error": str(exc)}
     r.update(config=cfg, seconds=time.perf_counter() - t0)
@@ -134,9 +139,6 @@ def main(argv=None):
                                 r["config"]["stop_diameter_mm"], r["config"]["zone_depth_mm"]))
     ok = [r for r in results if "error" not in r and r["config"]["orientation"] == "literal"]
 
-    def lens_of(c):
-        return get_lens(c["name"], **{k: v for k, v in c.items() if k != "name"})
-
     def seeds_std(r):
         """Monte Carlo std of a row's figures: the same evaluation with 2 more seeds (independent rays)."""
         reps = [r] + [evaluate_configuration(lens_of(r["config"]), n_pupil=a.rays, n_pupil_scale=a.rays, seed=s)
@@ -171,12 +173,10 @@ def main(argv=None):
         noise[label]["best_candidate"] = best["config"] | {"crop_residual_rms_px": best["crop_residual_rms_px"]}
         noise[label]["adopted"] = bool(adopt)
     # the field-peak focus of each chosen configuration (reported next to the scale focus)
-    from simcapture.optics.peak import field_peak_focus
-
     focus = {}
     for label, r in chosen.items():
         c = r["config"]
-        lens = get_lens(c["name"], **{k: v for k, v in c.items() if k != "name"})
+        lens = lens_of(c)
         fp = field_peak_focus(lens, PROTOTYPE.object_distance_mm, wavelength_nm=PROTOTYPE.wavelength_nm, n_pupil=a.rays)
         at_fp = evaluate_configuration(lens, sensor_z_mm=fp.sensor_z_mm, n_pupil=a.rays)
         focus[label] = {"scale_focus_mm": r["sensor_z_mm"], "field_peak_focus_mm": fp.sensor_z_mm,

@@ -147,10 +147,15 @@ class FocusResult:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+    """The smallest ``x`` whose cumulative weight reaches the fraction ``q`` of the total."""
     o = np.argsort(x)
     cw = np.cumsum(w[o])
-    return float(x[o][np.searchsorted(cw, 0.5 * cw[-1])])
+    return float(x[o][np.searchsorted(cw, q * cw[-1])])
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    return _weighted_quantile(x, w, 0.5)
 
 
 def _bundles(lens, object_distance_mm, fields_deg, wavelengths_nm, n_pupil):

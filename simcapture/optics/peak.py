@@ -40,8 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .focus import _weighted_median, field_rays
+from .focus import FocusResult, _weighted_median, _weighted_quantile, field_rays
 from .lens import DESIGN_WAVELENGTH_NM, Lens
+from .paraxial import paraxial_image
 from .trace import trace_rays
 
 __all__ = ["PeakResult", "psf_peak", "peak_from_points", "peak_mapping", "PeakMapping", "peak_scale_mm",
@@ -224,11 +225,7 @@ def pupil_zone_f_number(lens: Lens, sensor_z_mm: float, *, field_deg: float = 0.
     near = a & (np.hypot(pts[:, 0] - pk.x_mm, pts[:, 1] - pk.y_mm) <= radius_px * pixel_pitch_um * 1e-3)
     if not near.any():
         return {"diameter_mm": float("nan"), "f_number": float("nan"), "focal_length_mm": lens.focal_length_mm}
-    r, w = rho[near], tr.weight[near]
-    o_ = np.argsort(r)
-    cw = np.cumsum(w[o_])
-    r_f = float(r[o_][np.searchsorted(cw, fraction * cw[-1])])
-    dia = 2.0 * r_f
+    dia = 2.0 * _weighted_quantile(rho[near], tr.weight[near], fraction)
     return {"diameter_mm": dia, "f_number": float(lens.focal_length_mm / dia), "focal_length_mm": lens.focal_length_mm,
             "fraction": fraction, "radius_px": radius_px}
 
@@ -259,9 +256,6 @@ class _Bundle:
 
 
 def _result(lens, z, criterion, value, object_distance_mm, fields, weights, wavelength_nm, details):
-    from .focus import FocusResult
-    from .paraxial import paraxial_image
-
     z_par = paraxial_image(lens, object_distance_mm, wavelength_nm)[0]
     return FocusResult(float(z), criterion, float(value), float(z_par), float(object_distance_mm), tuple(fields),
                        tuple(weights), (float(wavelength_nm),), (1.0,), details=details)
@@ -278,8 +272,6 @@ def field_peak_focus(lens: Lens, object_distance_mm: float = 1200.0, *, fields_d
     (common random numbers: the curve is smooth in z). Returns a ``FocusResult`` whose ``details``
     hold the per-field energies at the optimum.
     """
-    from .paraxial import paraxial_image
-
     fields = tuple(float(f) for f in np.atleast_1d(fields_deg))
     fw = np.ones(len(fields)) if field_weights is None else np.asarray(field_weights, dtype=np.float64)
     if fw.shape != (len(fields),):
@@ -313,8 +305,6 @@ def scale_focus(lens: Lens, target_scale_mm: float, object_distance_mm: float = 
     moves; a root finder would land on a jump). Raises ``ValueError`` when the target is not reached
     inside the span. Cached per lens object and arguments.
     """
-    from .paraxial import paraxial_image
-
     fields = tuple(float(f) for f in scale_fields_deg)
     key = ("scale", id(lens), lens.name, float(target_scale_mm), float(object_distance_mm), fields,
            float(wavelength_nm), int(n_pupil), float(pixel_pitch_um), float(span_mm), int(seed))

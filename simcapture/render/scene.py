@@ -185,7 +185,7 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
     if lens.kind == "ideal":
         # the chief ray through the lens centre is undeviated: r = rho * s / o at any film distance
         return {"rho_mm": rho, "r_film_mm": rho * sensor_z_mm / object_distance_mm, "method": "ideal chief ray"}
-    from simcapture.optics.focus import random_pupil_disk
+    from simcapture.optics.focus import _weighted_median, random_pupil_disk
     from simcapture.optics.trace import trace_rays
 
     pupil = random_pupil_disk(n_pupil, 0) * (0.5 * lens.stop.diameter_mm)
@@ -202,9 +202,7 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
             r_out.append(np.nan)
             trans.append(0.0)
             continue
-        o_ = np.argsort(xy[:, 1])
-        cw = np.cumsum(w[o_])
-        r_out.append(-float(xy[o_, 1][np.searchsorted(cw, 0.5 * cw[-1])]))
+        r_out.append(-_weighted_median(xy[:, 1], w))
         trans.append(float(w.mean()))
     r_out = np.asarray(r_out)
     ok = np.isfinite(r_out)
