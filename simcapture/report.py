@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simcapture.psf.fast import FastRenderer, FastSettings, FilmGrid, PanelGeometry
+from simcapture.psf.fast import FastRenderer, FastSettings, FilmGrid
 
 __all__ = ["FAST_PRESETS", "TraceRun", "display_radiance", "trace_bands", "make_fast", "fast_bands",
            "to_channels", "error_metrics", "error_vs_time", "plot_error_vs_time", "format_table", "main"]
@@ -106,28 +106,17 @@ def make_fast(sess, settings: FastSettings) -> tuple[FastRenderer, float]:
     p = sess.params
     settings = replace(settings, max_interfaces=max(1, p.max_depth - 1))
     t0 = time.perf_counter()
-    w_mm, h_mm = sess.lcd.shown_size_mm
     fr = FastRenderer(sess.plan.lens, sensor_z_mm=sess.plan.sensor_z_mm, object_distance_mm=p.display_distance_mm,
                       film=FilmGrid(p.resolution[0], p.resolution[1], p.pixel_pitch_um),
                       wavelengths_nm=sess.bands.center_nm, settings=settings,
-                      panel=PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm),
-                      exit_aperture_mm=(sess.plan.aperture_z_mm, sess.plan.aperture_diameter_mm))
+                      panel=sess.panel_geometry(), exit_aperture_mm=(sess.plan.aperture_z_mm, sess.plan.aperture_diameter_mm))
     return fr, time.perf_counter() - t0
-
-
-def _panel(sess) -> PanelGeometry:
-    p = sess.params
-    w_mm, h_mm = sess.lcd.shown_size_mm
-    return PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm)
 
 
 def fast_bands(fr: FastRenderer, sess, radiance: np.ndarray) -> tuple[np.ndarray, float, dict]:
     """Fast-path band stack ``(B, H, W)`` W·m⁻²·nm⁻¹, its per-image time and info."""
-    p = sess.params
-    w_mm, h_mm = sess.lcd.shown_size_mm
     t0 = time.perf_counter()
-    E, info = fr.render_bands(radiance, PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm,
-                                                      center_y_mm=p.display_y_mm), background_radiance=0.0)
+    E, info = fr.render_bands(radiance, sess.panel_geometry(), background_radiance=0.0)
     return E, time.perf_counter() - t0, info
 
 
@@ -220,7 +209,7 @@ def error_vs_time(scene, defines=None, *, images=("skimage:astronaut",), ref_spp
     for img in images:
         L = display_radiance(sess, img)
         ref_ch, ref_var, ref_run = reference(sess, L, ref_spp, ref_batches, seed)
-        masks = regions(next(iter(fast.values())).footprint(_panel(sess)))
+        masks = regions(next(iter(fast.values())).footprint(sess.panel_geometry()))
         entry = {"reference": {"spp": ref_spp, "time_s": ref_run.time_s,
                                "noise_rel": error_metrics(ref_ch, ref_ch, ref_var, masks)["all"]["all"]["ref_noise_rel"]},
                  "trace": [], "fast": []}

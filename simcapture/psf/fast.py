@@ -81,24 +81,88 @@ class FilmGrid:
 
 @dataclass(frozen=True)
 class PanelGeometry:
-    """The displayed image's rectangle on the display plane (lens frame, mm).
+    """The displayed image's rectangle and its pose (lens frame, mm and degrees).
+
+    The pose is the traced scene's (``scenes/lcd.xml``: the rectangle is rotated about +z by ``roll_deg``,
+    then about +y by ``yaw_deg``, then moved to its centre ``(center_x_mm, center_y_mm, -d)``).
 
     Attributes
     ----------
     width_mm, height_mm : size of the image area (> 0).
     center_x_mm, center_y_mm : centre of the image area (lens frame, default on axis).
+    yaw_deg : rotation about +y (degrees, |yaw| < 80).
+    roll_deg : rotation about the optical axis +z (degrees).
     """
 
     width_mm: float
     height_mm: float
     center_x_mm: float = 0.0
     center_y_mm: float = 0.0
+    yaw_deg: float = 0.0
+    roll_deg: float = 0.0
 
     def __post_init__(self):
         for name in ("width_mm", "height_mm"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"PanelGeometry.{name} must be a positive length in mm, got {v!r}")
+        for name in ("center_x_mm", "center_y_mm", "roll_deg"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"PanelGeometry.{name} must be finite, got {getattr(self, name)!r}")
+        if not (np.isfinite(self.yaw_deg) and abs(self.yaw_deg) < 80.0):
+            raise ValueError(f"PanelGeometry.yaw_deg must be in (-80, 80) degrees, got {self.yaw_deg!r}")
+
+    @property
+    def key(self) -> tuple:
+        return (self.width_mm, self.height_mm, self.center_x_mm, self.center_y_mm, self.yaw_deg, self.roll_deg)
+
+    def _axes(self):
+        """Unit vectors of the panel's local +x, +y and normal in the lens frame (roll, then yaw)."""
+        cr, sr = math.cos(math.radians(self.roll_deg)), math.sin(math.radians(self.roll_deg))
+        cy, sy = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        # R_y(yaw) R_z(roll) applied to e_x, e_y, e_z
+        ex = np.array([cy * cr, sr, -sy * cr])
+        ey = np.array([-cy * sr, cr, sy * sr])
+        ez = np.array([sy, 0.0, cy])
+        return ex, ey, ez
+
+    def local_mm(self, x_mm, y_mm, *, distance_mm: float, pivot_z_mm: float):
+        """Panel-local ``(u, v)`` (mm from the image centre) seen along the lines of sight of nominal points.
+
+        ``(x_mm, y_mm)`` are points of the untilted plane ``z = -distance_mm``; each defines the line of
+        sight from the pupil point ``(0, 0, pivot_z_mm)`` (the stop centre: exact for a stop in object space,
+        and for a distant panel to ``(pivot error / distance)²`` otherwise). Returns where that line meets the
+        posed panel, in its local coordinates (NaN where it never does).
+        """
+        x = np.asarray(x_mm, dtype=np.float64)
+        y = np.asarray(y_mm, dtype=np.float64)
+        zc = -float(distance_mm)
+        if self.yaw_deg == 0.0 and self.roll_deg == 0.0:
+            return x - self.center_x_mm, y - self.center_y_mm
+        ex, ey, ez = self._axes()
+        c = np.array([self.center_x_mm, self.center_y_mm, zc])
+        o = np.array([0.0, 0.0, float(pivot_z_mm)])
+        dz = zc - o[2]
+        # ray o + t (x, y, dz): n.(o + t d - c) = 0
+        denom = ez[0] * x + ez[1] * y + ez[2] * dz
+        t = np.where(np.abs(denom) > 1e-12, float(np.dot(ez, c - o)) / np.where(denom == 0, 1.0, denom), np.nan)
+        t = np.where(t > 0, t, np.nan)
+        px, py, pz = t * x - c[0], t * y - c[1], o[2] + t * dz - c[2]
+        return px * ex[0] + py * ex[1] + pz * ex[2], px * ey[0] + py * ey[1] + pz * ey[2]
+
+    def nominal_half_extent_mm(self, *, distance_mm: float, pivot_z_mm: float) -> tuple[float, float]:
+        """Largest |x| and |y| of the image area's corners projected onto the nominal plane (lens frame)."""
+        if self.yaw_deg == 0.0 and self.roll_deg == 0.0:
+            return abs(self.center_x_mm) + self.width_mm / 2, abs(self.center_y_mm) + self.height_mm / 2
+        ex, ey, _ = self._axes()
+        c = np.array([self.center_x_mm, self.center_y_mm, -float(distance_mm)])
+        hx = hy = 0.0
+        for su in (-1, 1):
+            for sv in (-1, 1):
+                q = c + su * self.width_mm / 2 * ex + sv * self.height_mm / 2 * ey
+                s = (-float(distance_mm) - pivot_z_mm) / (q[2] - pivot_z_mm)
+                hx, hy = max(hx, abs(q[0] * s)), max(hy, abs(q[1] * s))
+        return hx, hy
 
 
 @dataclass(frozen=True)
@@ -255,12 +319,16 @@ class FastRenderer:
         return dict(sensor_z_mm=self.sensor_z_mm, object_distance_mm=self.object_distance_mm,
                     tracer=self._tracer, seed=self.settings.seed, chief_tracer=self._chief_tracer)
 
+    def _pose_kw(self) -> dict:
+        """The nominal display plane and the lines-of-sight pivot (the stop centre) for a posed panel."""
+        return {"distance_mm": self.object_distance_mm, "pivot_z_mm": float(self.lens.stop.z_mm)}
+
     def _g(self, h_mm):
         return float(self._pilot.film_radius_mm(0, h_mm))
 
     def prepare(self, panel: PanelGeometry) -> None:
         """Trace the PSF map and build the per-band operators for sources within ``panel``."""
-        key = (panel.width_mm, panel.height_mm, panel.center_x_mm, panel.center_y_mm)
+        key = panel.key
         if key == self._panel_key:
             return
         t0 = time.perf_counter()
@@ -268,8 +336,7 @@ class FastRenderer:
         ss = s.supersample
         core_half, tail_factor = s.core_half_px * ss, s.tail_factor * ss
         p = film.pitch_mm
-        hx = abs(panel.center_x_mm) + panel.width_mm / 2
-        hy = abs(panel.center_y_mm) + panel.height_mm / 2
+        hx, hy = panel.nominal_half_extent_mm(**self._pose_kw())
         hc = math.hypot(hx, hy)
         h_pilot_max = float(self._pilot.field_heights_mm[-1])
         g_max = self._g(min(hc, h_pilot_max))
@@ -378,12 +445,12 @@ class FastRenderer:
             foot_px = min(pw, ph) * self.axial_magnification / self.grid.pitch_mm
             if foot_px < 1.0:
                 rad = ndimage.gaussian_filter(rad, sigma=max(0.0, (1.0 / foot_px - 1.0) / 2.0), mode="nearest")
-        x_mm = h_src * np.cos(self._phi) - panel.center_x_mm
-        y_mm = h_src * np.sin(self._phi) - panel.center_y_mm
+        x_mm, y_mm = panel.local_mm(h_src * np.cos(self._phi), h_src * np.sin(self._phi), **self._pose_kw())
         col = x_mm / pw + (wd - 1) / 2
         row = (hd - 1) / 2 - y_mm / ph
         # pixels are squares of the panel: inside the image area means |x| <= width/2
         inside = (np.abs(x_mm) <= panel.width_mm / 2) & (np.abs(y_mm) <= panel.height_mm / 2)
+        row, col = np.nan_to_num(row), np.nan_to_num(col)
         val = ndimage.map_coordinates(rad, [np.clip(row, 0, hd - 1), np.clip(col, 0, wd - 1)], order=1, mode="nearest")
         val = np.where(inside, val, background_radiance)
         return val * factor
@@ -392,8 +459,7 @@ class FastRenderer:
         """Fraction ``(H, W)`` of each film pixel whose inverse-distorted point lies on the image area."""
         self.prepare(panel)
         h_src, _ = self._src_coords[band]
-        x = h_src * np.cos(self._phi) - panel.center_x_mm
-        y = h_src * np.sin(self._phi) - panel.center_y_mm
+        x, y = panel.local_mm(h_src * np.cos(self._phi), h_src * np.sin(self._phi), **self._pose_kw())
         inside = ((np.abs(x) <= panel.width_mm / 2) & (np.abs(y) <= panel.height_mm / 2)).astype(float)
         H, W, ss, pad = self.film.height_px, self.film.width_px, self.settings.supersample, self.pad_px
         inside = inside[pad:pad + H * ss, pad:pad + W * ss]

@@ -201,6 +201,15 @@ class CaptureSession:
 
         return primaries_band_radiance(self.bands, self.lcd), black_band_radiance(self.bands, self.lcd)
 
+    def panel_geometry(self):
+        """The displayed image's rectangle and pose for the fast path (the traced scene's pose)."""
+        from simcapture.psf.fast import PanelGeometry
+
+        p = self.params
+        w_mm, h_mm = self.lcd.shown_size_mm
+        return PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm,
+                             yaw_deg=p.display_yaw_deg, roll_deg=p.display_roll_deg)
+
     def _fast_renderer(self):
         if self._fast is None:
             try:
@@ -284,15 +293,10 @@ class CaptureSession:
         try:
             if self.method == "fast":
                 t0 = time.perf_counter()
-                from simcapture.psf.fast import PanelGeometry
-
                 if not has_display:
                     raise ParameterError("--method fast renders a display image; this scene has no display")
                 Lb = np.stack([black[b] + lin @ P[b] for b in range(B)])
-                w_mm, h_mm = self.lcd.shown_size_mm
-                E, info = self._fast_renderer().render_bands(
-                    Lb, PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm),
-                    background_radiance=0.0)
+                E, info = self._fast_renderer().render_bands(Lb, self.panel_geometry(), background_radiance=0.0)
                 E = np.asarray(E, np.float32)
                 per_band = [{"center_nm": float(c), "time_s": (time.perf_counter() - t0) / B} for c in self.bands.center_nm]
                 rel_total = float("nan")
