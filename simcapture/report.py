@@ -75,12 +75,8 @@ def display_radiance(sess, image) -> np.ndarray:
     return np.stack([black[b] + lin @ P[b] for b in range(len(sess.bands))])
 
 
-def trace_bands(sess, radiance: np.ndarray, spp: int, batches: int, seed: int, *, all_pixels: bool = True) -> TraceRun:
-    """The renderer's band loop (IOR + display per band, ``batches`` independent sample batches).
-
-    ``all_pixels``: trace every film pixel (the reference), else only the session's lit pixels (what
-    ``CaptureSession.capture`` does).
-    """
+def trace_bands(sess, radiance: np.ndarray, spp: int, batches: int, seed: int) -> TraceRun:
+    """The renderer's band loop (IOR + display per band, ``batches`` independent sample batches, every pixel)."""
     if spp < 1 or batches < 1:
         raise ValueError(f"spp ({spp}) and batches ({batches}) must be >= 1")
     p = sess.params
@@ -89,13 +85,12 @@ def trace_bands(sess, radiance: np.ndarray, spp: int, batches: int, seed: int, *
     K = min(batches, spp)
     per = [spp // K + (1 if j < spp % K else 0) for j in range(K)]
     out = np.zeros((K, B, H, W))
-    pixels = None if all_pixels else sess.lit_idx
     t0 = time.perf_counter()
     for b in range(B):
         sess.scene.set_eta(sess.eta[b])
         sess.scene.set_display(radiance[b])
         for j in range(K):
-            out[j, b] = sess.scene.render_pixels("camera", pixels, per[j], (seed * 1000003 + b * 101 + j) & 0x7FFFFFFF)
+            out[j, b] = sess.scene.render_pixels("camera", None, per[j], (seed * 1000003 + b * 101 + j) & 0x7FFFFFFF)
     t = time.perf_counter() - t0
     w = np.asarray(per, float) / spp
     return TraceRun(np.tensordot(w, out, axes=1), out, t, spp)
@@ -175,7 +170,7 @@ def error_metrics(test_ch: np.ndarray, ref_ch: np.ndarray, ref_var_ch: np.ndarra
 
 def reference(sess, radiance, spp, batches, seed):
     """Reference trace: channel mean ``(3, H, W)``, per-pixel variance of that mean, the run."""
-    run = trace_bands(sess, radiance, spp, batches, seed, all_pixels=True)
+    run = trace_bands(sess, radiance, spp, batches, seed)
     ch_b = to_channels(sess, run.batches)                                # (K, 3, H, W)
     K = ch_b.shape[0]
     var = ch_b.var(axis=0, ddof=1) / K if K > 1 else np.zeros(ch_b.shape[1:])
@@ -215,7 +210,7 @@ def error_vs_time(scene, defines=None, *, images=("skimage:astronaut",), ref_spp
                  "trace": [], "fast": []}
         log(f"[{img}] reference {ref_spp} spp: {ref_run.time_s:.1f} s, noise {entry['reference']['noise_rel']:.4f}")
         for j, spp in enumerate(trace_spp):
-            run = trace_bands(sess, L, spp, 1, seed + 1 + j, all_pixels=True)
+            run = trace_bands(sess, L, spp, 1, seed + 1 + j)
             m = error_metrics(to_channels(sess, run.mean), ref_ch, ref_var, masks)
             entry["trace"].append({"spp": spp, "time_s": run.time_s, "metrics": m})
             log(f"[{img}] trace {spp:5d} spp: {run.time_s:7.2f} s  rel RMSE {m['all']['all']['rel_rmse']:.4f}")

@@ -9,8 +9,8 @@ Design (how a ``scenes/*.xml`` file becomes the rendered scene)
    with the stated criterion, evaluated for the native 5.97 µm pixel so that the focus does not
    depend on the preview binning), the film pitch (``film_width / resolution``), the lens' exit
    aperture (the disc the sensor samples), the chief-ray (centroid) mapping display -> film at
-   ``focus_wavelength`` (for the ground truth's distortion and for frustum culling), the visible
-   part of the display and the ground-truth ideal lens.
+   ``focus_wavelength`` (for the ground truth's distortion), the
+   display rectangle and the ground-truth ideal lens.
 3. :class:`RenderScene` loads the XML once with those derived values as Mitsuba parameters
    (``mi.load_file(path, **derived)``) and overwrites the placeholders through ``mi.traverse``: the
    ``lens`` mesh with the tessellated preset (analytic per-vertex normals, float32 at the hand-over),
@@ -19,12 +19,15 @@ Design (how a ``scenes/*.xml`` file becomes the rendered scene)
    ``lens.bsdf.eta`` for ``integrator=path``, which recompiles once per band), the texture data is
    overwritten in place (same shape: no recompile).
 
-What is not built or traced
----------------------------
-- The display rectangle is clipped to the part the camera can see (film boundary mapped through the
-  traced chief-ray mapping, plus a margin for the blur): texels outside are never uploaded.
-- :meth:`RenderScene.lit_pixels` finds the film pixels that receive light (a 8-spp pass with a
-  uniformly white display, dilated by a margin); only those are traced.
+What is not traced (nothing that carries light)
+-----------------------------------------------
+- No light is culled: every film pixel is traced and the whole panel is uploaded. The thin plate's
+  flare reaches ~10 mm and more across the film (about 5 % of the on-axis energy lands beyond 10 mm),
+  so a frustum-clipped display or a pre-pass mask of "lit" pixels drops light that no error estimate
+  sees (issue "Capture fidelity", item 2; both were removed). The only geometric bound left is the
+  exit-aperture disc the film-plane camera samples (:func:`_exit_aperture`), which is conservative by
+  construction (it covers the last surface as seen from every film point; tested against the numpy
+  tracer).
 - Bands are selected by :func:`simcapture.spectral.select_bands` (in :mod:`simcapture.render.session`).
 
 Texture orientation: Mitsuba's rectangle puts texture row 0 at its local -y edge, so the display
@@ -57,8 +60,6 @@ __all__ = ["ScenePlan", "plan_scene", "RenderScene", "chief_ray_mapping", "stop_
 
 #: Sony ILCE-7M2 pixel pitch (DESIGN.md): the focus criterion's pixel, independent of binning.
 NATIVE_PIXEL_PITCH_UM = 5.97
-#: Margin of the frustum culling on the display plane, as a fraction of the visible extent, plus mm.
-_CULL_MARGIN_FRAC, _CULL_MARGIN_MM = 0.05, 10.0
 
 
 class LensError(ParameterError):
@@ -263,51 +264,12 @@ def stop_annulus(z_mm: float, inner_radius_mm: float, outer_radius_mm: float = 1
     return V, F.astype(np.uint32), N
 
 
-def _display_plan(p: CaptureParams, lcd, mapping: dict, film_half_mm: tuple[float, float]) -> dict:
-    """Display rectangle (clipped to the visible frustum) and the texel window to upload."""
+def _display_plan(lcd) -> dict:
+    """The display rectangle (the whole panel's image area: nothing is culled, see the module docstring)."""
     w_mm, h_mm = lcd.shown_size_mm
     gw, gh = lcd.grid_px
-    info = {"shown_size_mm": [w_mm, h_mm], "grid_px": [gw, gh], "culled": False}
-    x0, x1, y0, y1 = -w_mm / 2, w_mm / 2, -h_mm / 2, h_mm / 2  # display-local extent (mm)
-    rho, r = np.asarray(mapping["rho_mm"]), np.asarray(mapping["r_film_mm"])
-    r = np.maximum.accumulate(np.maximum(r, 0.0))  # monotone envelope (conservative: sees more)
-    if p.display_yaw_deg == 0.0 and p.display_roll_deg == 0.0 and len(r) >= 2 and r[-1] > r[0]:
-        # film boundary -> display plane (inverse radial mapping; the image is inverted)
-        t = np.linspace(-1, 1, 65)
-        fx = np.concatenate([t * film_half_mm[0], np.full_like(t, film_half_mm[0]), t * film_half_mm[0],
-                             np.full_like(t, -film_half_mm[0])])
-        fy = np.concatenate([np.full_like(t, film_half_mm[1]), t * film_half_mm[1], np.full_like(t, -film_half_mm[1]),
-                             t * film_half_mm[1]])
-        fr = np.hypot(fx, fy)
-        if fr.max() <= r.max():
-            scale = np.interp(fr, r + 1e-9 * np.arange(len(r)), rho) / np.maximum(fr, 1e-12)
-            vx, vy = fx * scale, fy * scale  # upright readout: film +x shows scene +x
-            ex, ey = vx.max() - vx.min(), vy.max() - vy.min()
-            mx, my = _CULL_MARGIN_FRAC * ex + _CULL_MARGIN_MM, _CULL_MARGIN_FRAC * ey + _CULL_MARGIN_MM
-            vis = (vx.min() - mx - p.display_x_mm, vx.max() + mx - p.display_x_mm,
-                   vy.min() - my - p.display_y_mm, vy.max() + my - p.display_y_mm)
-            cx0, cx1 = max(x0, vis[0]), min(x1, vis[1])
-            cy0, cy1 = max(y0, vis[2]), min(y1, vis[3])
-            if cx1 <= cx0 or cy1 <= cy0:
-                raise ParameterError(f"the display (offset {p.display_x_mm}, {p.display_y_mm} mm) is outside the "
-                                     f"camera's field of view")
-            if (cx0, cx1, cy0, cy1) != (x0, x1, y0, y1):
-                # snap to whole texels
-                tx, ty = w_mm / gw, h_mm / gh
-                c0 = int(math.floor((cx0 - x0) / tx))
-                c1 = int(math.ceil((cx1 - x0) / tx))
-                r0 = int(math.floor((y1 - cy1) / ty))  # row 0 = top (+y)
-                r1 = int(math.ceil((y1 - cy0) / ty))
-                c0, r0 = max(c0, 0), max(r0, 0)
-                c1, r1 = min(c1, gw), min(r1, gh)
-                info.update(culled=(c0, r0, c1, r1) != (0, 0, gw, gh), texel_window=[c0, r0, c1, r1])
-                x0, x1 = -w_mm / 2 + c0 * tx, -w_mm / 2 + c1 * tx
-                y1, y0 = h_mm / 2 - r0 * ty, h_mm / 2 - r1 * ty
-    info.setdefault("texel_window", [0, 0, gw, gh])
-    c0, r0, c1, r1 = info["texel_window"]
-    info["visible_fraction"] = (c1 - c0) * (r1 - r0) / float(gw * gh)
-    info.update(center_local_mm=[(x0 + x1) / 2, (y0 + y1) / 2], half_size_mm=[(x1 - x0) / 2, (y1 - y0) / 2])
-    return info
+    return {"shown_size_mm": [w_mm, h_mm], "grid_px": [gw, gh], "culled": False,
+            "center_local_mm": [0.0, 0.0], "half_size_mm": [w_mm / 2, h_mm / 2]}
 
 
 def _texture_grid(p: CaptureParams, lcd, magnification: float) -> tuple[int, int] | None:
@@ -374,13 +336,11 @@ def plan_scene(p: CaptureParams) -> ScenePlan:
     tex = _texture_grid(p, lcd, magnification)
     if tex is not None:
         lcd = lcd.replace(texture_resolution_px=tuple(tex))
-    display = _display_plan(p, lcd, mapping, (fw / 2, fh / 2))
+    display = _display_plan(lcd)
     display.update(lcd=lcd, texture_px=list(lcd.grid_px), magnification=magnification,
                    texel_pitch_mm=list(lcd.texel_pitch_mm), panel=lcd.to_dict())
     plan = ScenePlan(p, lens, lens_mode, sensor_z, focus, ap_z, ap_d,
                      f_gt if lens.kind != "pinhole" else float(lens.focal_length_mm), mapping, gt, display)
-    cx, cy = display["center_local_mm"]
-    yaw = math.radians(p.display_yaw_deg)
     plan.derived = {
         "lens_mode": lens_mode, "film_px_w": p.resolution[0], "film_px_h": p.resolution[1],
         "pixel_pitch_um": p.pixel_pitch_um, "sensor_z_mm": sensor_z, "aperture_z_mm": ap_z,
@@ -391,10 +351,7 @@ def plan_scene(p: CaptureParams) -> ScenePlan:
         "gt_distortion_g0": gt["g0"], "gt_distortion_k1": gt["k1"], "gt_distortion_k2": gt["k2"],
         "gt_distortion_k3": gt["k3"],
         "display_half_w": display["half_size_mm"][0], "display_half_h": display["half_size_mm"][1],
-        # the clipped rectangle's centre: local offset rotated by the yaw (local x -> (cos, 0, -sin)),
-        # then the pose offset
-        "display_x": p.display_x_mm + cx * math.cos(yaw), "display_y": p.display_y_mm + cy,
-        "display_z": -o - cx * math.sin(yaw), "display_yaw": p.display_yaw_deg, "display_roll": p.display_roll_deg,
+        "display_x": p.display_x_mm, "display_y": p.display_y_mm, "display_z": -o, "display_yaw": p.display_yaw_deg, "display_roll": p.display_roll_deg,
         "spp": p.spp, "gt_spp": p.gt_spp, "integrator": p.integrator, "max_depth": p.max_depth,
     }
     return plan
@@ -533,16 +490,14 @@ class RenderScene:
     def set_display(self, radiance_hw: np.ndarray) -> None:
         """Upload one band's display radiance ``(H, W)`` (W·sr⁻¹·m⁻²·nm⁻¹, row 0 = top of the image).
 
-        Only the visible texel window is uploaded; the array is flipped vertically for Mitsuba's
-        rectangle (row 0 at its -y edge).
+        The array is flipped vertically for Mitsuba's rectangle (row 0 at its -y edge).
         """
         import mitsuba as mi
 
-        c0, r0, c1, r1 = self.plan.display["texel_window"]
         a = np.asarray(radiance_hw, dtype=np.float32)
         if a.ndim != 2:
             raise ValueError(f"set_display: radiance must be (H, W), got shape {a.shape}")
-        a = a[r0:r1, c0:c1][::-1]
+        a = a[::-1]
         # one channel in every variant (scalar_rgb evaluates it as a grey spectrum: equal channels)
         self._assign(self.texture_key, mi.TensorXf(np.ascontiguousarray(a[..., None])))
         self.params.update()
@@ -658,39 +613,25 @@ class RenderScene:
     def _flat_field_centre(self, radius_mm: float, margin_mm: float = 1.0) -> tuple[float, float]:
         """Film point (upright read-out x, y in mm) of the flat-field measurement: the film centre when the
         display covers a disc of ``radius_mm + margin_mm`` around it (on the film), else the image of the
-        visible display rectangle's centre (through the chief-ray mapping)."""
+        centre of the panel part the film sees (the film rectangle through the inverse paraxial scale,
+        clipped to the panel; the panel centre for a yawed or rolled panel), through the chief-ray mapping."""
         d, disp = self.plan.derived, self.plan.display
-        cx, cy = float(d["display_x"]), float(d["display_y"])  # visible rectangle centre, lens frame, mm
+        cx, cy = float(d["display_x"]), float(d["display_y"])  # panel centre, lens frame, mm
         hw, hh = disp["half_size_mm"]
-        need = (radius_mm + margin_mm) / max(float(disp["magnification"]), 1e-9)  # on the display, mm
+        m = max(float(disp["magnification"]), 1e-9)
+        need = (radius_mm + margin_mm) / m  # on the display, mm
         p = self.plan.params
-        if p.display_yaw_deg == 0.0 and p.display_roll_deg == 0.0 and abs(cx) + need <= hw and abs(cy) + need <= hh:
+        posed = p.display_yaw_deg != 0.0 or p.display_roll_deg != 0.0
+        if not posed and abs(cx) + need <= hw and abs(cy) + need <= hh:
             return 0.0, 0.0
+        if not posed:
+            fx, fy = (0.5 * v / m for v in p.film_size_mm)  # the film's half-extent on the display plane
+            x0, x1 = max(cx - hw, -fx), min(cx + hw, fx)
+            y0, y1 = max(cy - hh, -fy), min(cy + hh, fy)
+            if x1 > x0 and y1 > y0:
+                cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         rho = math.hypot(cx, cy)
         if rho == 0.0:
             return 0.0, 0.0
         r = float(np.interp(rho, self.plan.mapping["rho_mm"], self.plan.mapping["r_film_mm"]))
         return cx * r / rho, cy * r / rho  # upright read-out: film +x shows scene +x
-
-    def lit_pixels(self, spp: int = 8, margin_px: int | None = None, seed: int = 12345) -> tuple[np.ndarray, float]:
-        """Flat indices of the film pixels that receive light from the display (see the module docstring).
-
-        The display texture is temporarily set to a uniform radiance of 1 (same texel window and
-        shape, so no recompile); any pixel with a nonzero estimate, dilated by ``margin_px``
-        (default: 1 % of the film width, at least 2), is traced. Returns (indices, lit fraction).
-        """
-        from scipy.ndimage import binary_dilation
-
-        H, W = self.film_shape("camera")
-        if not self.has_display:
-            return np.arange(H * W, dtype=np.uint32), 1.0
-        c0, r0, c1, r1 = self.plan.display["texel_window"]
-        tex_w, tex_h = self.plan.display["texture_px"]
-        self.set_display(np.ones((tex_h, tex_w), np.float32))
-        img = self.render_pixels("camera", None, spp, seed)
-        mask = img > 0
-        if margin_px is None:
-            margin_px = max(2, int(round(0.01 * W)))
-        mask = binary_dilation(mask, iterations=int(margin_px)) if mask.any() else mask
-        idx = np.flatnonzero(mask.ravel()).astype(np.uint32)
-        return idx, float(mask.mean())

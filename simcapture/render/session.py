@@ -174,9 +174,6 @@ class CaptureSession:
                 self.eta.append(float(s0.material_after.n(lam) / s0.material_before.n(lam)))
             else:
                 self.eta.append(1.0)
-        t1 = time.perf_counter()
-        self.lit_idx, self.lit_fraction = self.scene.lit_pixels()
-        self.lit_time_s = time.perf_counter() - t1
         # the GT's radiometric scale: the capture's flat-field level at the film centre (see
         # RenderScene.flat_field_ratio); measured once per session with fixed seeds
         t1 = time.perf_counter()
@@ -313,7 +310,7 @@ class CaptureSession:
                     for j in range(K):
                         if bar:
                             bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
-                        imgs[j] = self.scene.render_pixels("camera", self.lit_idx, spp_b[j], _seed(p.seed, b, j, 1))
+                        imgs[j] = self.scene.render_pixels("camera", None, spp_b[j], _seed(p.seed, b, j, 1))
                         if bar:
                             bar.update(1)
                     E[b] = np.tensordot(np.asarray(spp_b, float), imgs, axes=1) / p.spp
@@ -324,11 +321,9 @@ class CaptureSession:
                         hits = {"kernels": len(hist), "cache_hits": int(sum(bool(k.get("cache_hit")) for k in hist)),
                                 "codegen_backend_ms": float(sum(k.get("codegen_time", 0) + k.get("backend_time", 0)
                                                                 for k in hist))}
-                    lit_mask = np.zeros(H * W, bool)
-                    lit_mask[self.lit_idx] = True
                     per_band.append({"center_nm": lam, "width_nm": float(self.bands.width_nm[b]),
                                      "eta": self.eta[b], "time_s": time.perf_counter() - tb,
-                                     "mc_rel_error": mc_relative_error(imgs, lit_mask.reshape(H, W) & (E[b] > 0))
+                                     "mc_rel_error": mc_relative_error(imgs, E[b] > 0)
                                      if K > 1 else None, "jit": hits})
                 m = total_batches.mean(axis=0) > 0
                 rel_total = mc_relative_error(total_batches, m) if K > 1 else float("nan")
@@ -405,13 +400,12 @@ class CaptureSession:
             "variant": self.variant, "versions": _versions(), "scene": self.plan.to_dict(),
             "lens_mesh": self.scene.mesh_info, "gt_radiometric_scale": self.gt_scale,
             "bands": {"all": self.all_bands.to_dict(), "selection": self.selection.to_dict(), "per_band": per_band},
-            "lit_fraction": self.lit_fraction, "lit_pixels": int(len(self.lit_idx)),
             "sensor": dataclasses.asdict(cfg), "isp": isp_info,
             "saturated_fraction": sens.saturated_fraction, "noise_switches": dataclasses.asdict(switches),
             "mc_rel_error": rel_total if np.isfinite(rel_total) else None,
-            "mc_error_method": f"RMS over lit pixels of the standard error of the mean of {K} independent batches, "
+            "mc_error_method": f"RMS over the pixels that receive light of the standard error of the mean of {K} independent batches, "
                                f"of the band-width-weighted irradiance, relative to its mean",
-            "times_s": {"session_load": self.load_time_s, "lit_pass": self.lit_time_s, "render": render_time,
+            "times_s": {"session_load": self.load_time_s, "render": render_time,
                         "gt": gt_time, "total": total_time},
             "preview_scale": scale, "out_dir": str(out),
             "files": {k: str(v) for k, v in files.items()} | {"capture.json": str(out / "capture.json")},

@@ -177,15 +177,16 @@ def test_plain_mitsuba_loads_the_scene_file(mono_variant):
     assert {s.id() for s in scene.shapes()} >= {"display", "lens", "stop"}
 
 
-def test_offaxis_display_is_culled_to_the_frustum(mono_variant):
+def test_nothing_is_culled(mono_variant):
+    """The whole panel is uploaded even where most of it is outside the view (issue "Capture fidelity"):
+    the thin plate's flare brings light from there onto the film."""
     from simcapture.render.scene import plan_scene
 
     plan = plan_scene(resolve_params("scenes/lcd_offaxis.xml"))
     disp = plan.display
-    assert disp["culled"] and 0.3 < disp["visible_fraction"] < 1.0
-    c0, r0, c1, r1 = disp["texel_window"]
-    assert c0 == 0 and r1 == disp["texture_px"][1]  # the panel's left/bottom edge is in view...
-    assert c1 < disp["texture_px"][0] or r0 > 0  # ...its far right or top corner is not
+    assert not disp["culled"]
+    assert disp["half_size_mm"] == pytest.approx([v / 2 for v in disp["shown_size_mm"]])
+    assert plan.derived["display_x"] == plan.params.display_x_mm
 
 
 @pytest.mark.parametrize("defines, match", [
@@ -472,7 +473,10 @@ def test_gt_scale_is_measured_on_the_display_when_it_misses_the_film_centre(mono
     s = sess.gt_scale
     x0, y0 = s["centre_mm"]
     m = sess.plan.display["magnification"]
-    d = sess.plan.derived  # the visible (culled) rectangle's centre on the display, lens frame
-    assert x0 == pytest.approx(m * d["display_x"], rel=0.01) and y0 == pytest.approx(m * d["display_y"], rel=0.01)
+    # the centre of the panel part the film sees: film half-extent / m clipped by the panel's lower-left edge
+    fx, fy = (0.5 * v / m for v in sess.params.film_size_mm)
+    hw, hh = sess.plan.display["half_size_mm"]
+    want_x, want_y = (300 - hw + fx) / 2, (180 - hh + fy) / 2
+    assert x0 == pytest.approx(m * want_x, rel=0.02) and y0 == pytest.approx(m * want_y, rel=0.02)
     assert x0 > 5.0 and y0 > 3.0  # well away from the film centre, which the panel does not cover
     assert s["ratio"] == pytest.approx(1.0, abs=1e-3)
