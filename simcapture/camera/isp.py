@@ -177,14 +177,13 @@ def display_colour_matrix(bands: Bands, lcd, sensor: SensorConfig, *, wb_gains=N
     included in each). ``M`` is scaled so that the display white maps to sRGB values equal to its
     white-balanced green response (``M @ 1 = 1`` when the display white is D65).
     """
-    from simcapture.display import display_spectra
-    from simcapture.display.lcd import _integrate_against_cmfs
+    from simcapture.display import display_spectra, integrate_against_cmfs
 
     C, c0 = display_camera_response(bands, lcd, sensor, qe=qe)
     g = display_white_balance(bands, lcd, sensor, qe=qe) if wb_gains is None else np.asarray(wb_gains, float)
     s = display_spectra(lcd)
-    X = _integrate_against_cmfs((s.wavelength_nm, s.primaries), (0, 1, 2)).T  # (XYZ, primary)
-    x0 = _integrate_against_cmfs((s.wavelength_nm, s.black), (0, 1, 2))[0]
+    X = integrate_against_cmfs((s.wavelength_nm, s.primaries), (0, 1, 2)).T  # (XYZ, primary)
+    x0 = integrate_against_cmfs((s.wavelength_nm, s.black), (0, 1, 2))[0]
     drives = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [0.25, 0.25, 0.25], [0.5, 0.5, 0.5]], float)
     cam = (drives @ C.T + c0) * g
     xyz = drives @ X.T + x0

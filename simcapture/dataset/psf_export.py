@@ -36,8 +36,6 @@ import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
-
 from simcapture import io
 
 from .manifest import files_have_recorded_sizes
@@ -96,11 +94,10 @@ def build_psf_map(scene: str, defines: dict, settings: PSFExportSettings = PSFEx
     display-weighted QE, display white balance and colour matrix), without loading it into Mitsuba.
     Returns ``(cmap, band_map, inputs)``; ``inputs`` is JSON-able. ``None`` for a non-refractive lens.
     """
-    from simcapture.camera import display_band_qe, get_sensor
-    from simcapture.camera.isp import display_colour_matrix, display_white_balance
+    from simcapture.camera import get_sensor
     from simcapture.camera.sensitivities import get_camera_sensitivity
-    from simcapture.display import black_band_radiance, display_spectra, primaries_band_radiance
-    from simcapture.psf.channels import channel_psf_map, trace_band_psf_map
+    from simcapture.display import display_spectra
+    from simcapture.psf.channels import channel_psf_map, display_channel_weighting, trace_band_psf_map
     from simcapture.render.params import resolve_params
     from simcapture.render.scene import plan_scene
     from simcapture.spectral import get_bands, select_bands
@@ -115,11 +112,7 @@ def build_psf_map(scene: str, defines: dict, settings: PSFExportSettings = PSFEx
     cam = get_camera_sensitivity(cfg.sensitivity, peak_qe=cfg.peak_qe)
     spec = display_spectra(lcd)
     bands = select_bands((spec.wavelength_nm, spec.white[:, None]), cam.table, get_bands(p.bands)).bands
-    qe = display_band_qe(bands, lcd, cfg)
-    white = primaries_band_radiance(bands, lcd).sum(axis=1) + black_band_radiance(bands, lcd)
-    g = display_white_balance(bands, lcd, cfg, qe=qe)
-    M = display_colour_matrix(bands, lcd, cfg, wb_gains=g, qe=qe)
-    mix = None if settings.space == "camera" else M @ np.diag(g)
+    weighting = display_channel_weighting(bands, lcd, cfg, space=settings.space)
     t0 = time.perf_counter()
     band_map = trace_band_psf_map(plan.lens, sensor_z_mm=plan.sensor_z_mm, object_distance_mm=p.display_distance_mm,
                                   film_shape_px=(H, W), pixel_pitch_um=p.pixel_pitch_um,
@@ -128,14 +121,15 @@ def build_psf_map(scene: str, defines: dict, settings: PSFExportSettings = PSFEx
                                   max_interfaces=max(1, p.max_depth - 1),
                                   exit_aperture_mm=(plan.aperture_z_mm, plan.aperture_diameter_mm))
     trace_s = time.perf_counter() - t0
-    cmap = channel_psf_map(band_map, bands=bands, qe=qe, white_radiance=white, film_shape_px=(H, W),
-                           pixel_pitch_um=p.pixel_pitch_um, reference_wavelength_nm=p.focus_wavelength_nm,
-                           mix=mix, space=settings.space, support_energy=settings.support_energy)
+    cmap = channel_psf_map(band_map, bands=bands, qe=weighting.qe, white_radiance=weighting.white_radiance,
+                           film_shape_px=(H, W), pixel_pitch_um=p.pixel_pitch_um,
+                           reference_wavelength_nm=p.focus_wavelength_nm, mix=weighting.mix, space=settings.space,
+                           support_energy=settings.support_energy)
     inputs = {"lens": p.lens, "sensor_z_mm": plan.sensor_z_mm, "object_distance_mm": p.display_distance_mm,
               "resolution": [W, H], "pixel_pitch_um": p.pixel_pitch_um, "bands_nm": bands.edges_nm.tolist(),
               "focus_wavelength_nm": p.focus_wavelength_nm, "max_interfaces": max(1, p.max_depth - 1),
               "exit_aperture_mm": [plan.aperture_z_mm, plan.aperture_diameter_mm],
-              "wb_gains": np.asarray(g).tolist(), "colour_matrix": np.asarray(M).tolist(),
+              "wb_gains": weighting.wb_gains.tolist(), "colour_matrix": weighting.colour_matrix.tolist(),
               "settings": asdict(settings), "trace_s": trace_s, "build_s": cmap.info["build_s"]}
     return cmap, band_map, inputs
 

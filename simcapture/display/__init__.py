@@ -17,7 +17,7 @@ from .decode import (SUPPORTED_EXTENSIONS, CorruptImageError, DecodedImage, Imag
 from .transfer import EOTF_METHODS, eotf, eotf_inverse
 from .lcd import (DATA_LCD, FIT_METHODS, K_M_LM_PER_W, LCD_PRESETS, WHITE_POINTS_XY, DisplayLayout, DisplaySpectra,
                   LCDConfig, band_luminance_cd_m2, black_band_radiance, display_layout, display_spectra, get_lcd,
-                  image_luminance_cd_m2, linear_rgb, load_display_image, luminance_cd_m2,
+                  image_luminance_cd_m2, integrate_against_cmfs, linear_rgb, load_display_image, luminance_cd_m2,
                   photopic_luminous_efficiency, primaries_band_radiance, radiance_from_linear, spectral_radiance,
                   subpixel_linear_rgb, SUBPIXEL_LAYOUTS)
 from .primaries import PRIMARIES, get_primaries, load_spectra_csv
@@ -28,7 +28,7 @@ __all__ = [
     "EOTF_METHODS", "eotf", "eotf_inverse",
     "DATA_LCD", "FIT_METHODS", "K_M_LM_PER_W", "LCD_PRESETS", "WHITE_POINTS_XY", "DisplayLayout", "DisplaySpectra",
     "LCDConfig", "band_luminance_cd_m2", "black_band_radiance", "display_layout", "display_spectra", "get_lcd",
-    "image_luminance_cd_m2", "linear_rgb", "load_display_image", "luminance_cd_m2", "photopic_luminous_efficiency",
+    "image_luminance_cd_m2", "integrate_against_cmfs", "linear_rgb", "load_display_image", "luminance_cd_m2", "photopic_luminous_efficiency",
     "primaries_band_radiance", "spectral_radiance", "radiance_from_linear", "subpixel_linear_rgb", "SUBPIXEL_LAYOUTS",
     "PRIMARIES", "get_primaries", "load_spectra_csv",
 ]

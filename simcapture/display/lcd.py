@@ -69,6 +69,7 @@ __all__ = [
     "DisplaySpectra",
     "display_spectra",
     "photopic_luminous_efficiency",
+    "integrate_against_cmfs",
     "luminance_cd_m2",
     "band_luminance_cd_m2",
     "image_luminance_cd_m2",
@@ -282,8 +283,13 @@ def photopic_luminous_efficiency() -> tuple[np.ndarray, np.ndarray]:
     return wl, xyz[:, 1].copy()
 
 
-def _integrate_against_cmfs(spectrum, columns=(1,)) -> np.ndarray:
-    """∫ L_c(λ) cmf_j(λ) dλ, both piecewise linear, on the union of knots. Returns (C, len(columns))."""
+def integrate_against_cmfs(spectrum, columns=(1,)) -> np.ndarray:
+    """∫ L_c(λ) cmf_j(λ) dλ against the CIE 1931 2° observer, both piecewise linear, on the union of knots.
+
+    ``spectrum``: ``(wavelength_nm, values (N,) or (N, C))`` or a colour spectral distribution;
+    ``columns``: which of x̄, ȳ, z̄ (0, 1, 2). Returns (C, len(columns)); ``(0, 1, 2)`` gives the
+    unnormalised tristimulus values XYZ of each channel (multiply by 683 lm/W for Y in cd/m²).
+    """
     wl, val = as_spectral_table(spectrum)
     cw, cv = _cmfs()
     x = np.unique(np.concatenate([wl, cw]))
@@ -299,7 +305,7 @@ def luminance_cd_m2(spectrum) -> np.ndarray | float:
     ``spectrum``: ``(wavelength_nm, values (N,) or (N, C))`` or a colour spectral distribution; the
     radiance is taken as piecewise linear between its samples. Returns a float for one channel, else (C,).
     """
-    y = K_M_LM_PER_W * _integrate_against_cmfs(spectrum, (1,))[:, 0]
+    y = K_M_LM_PER_W * integrate_against_cmfs(spectrum, (1,))[:, 0]
     return float(y[0]) if y.size == 1 else y
 
 
@@ -348,7 +354,7 @@ class DisplaySpectra:
 def display_spectra(config: LCDConfig) -> DisplaySpectra:
     """Calibrated absolute spectra of ``config`` (see module docstring, steps 3-4). Cached per config."""
     wl, rel = get_primaries(config.primaries)
-    xyz = _integrate_against_cmfs((wl, rel), (0, 1, 2))  # (3 primaries, XYZ)
+    xyz = integrate_against_cmfs((wl, rel), (0, 1, 2))  # (3 primaries, XYZ)
     if config.white_point is None:
         gains = np.ones(3)
     else:
@@ -360,13 +366,13 @@ def display_spectra(config: LCDConfig) -> DisplaySpectra:
                              f"{config.primaries!r} (channel gains {gains.tolist()})")
         gains = gains / gains.max()
     p = rel * gains
-    y_white = K_M_LM_PER_W * float(_integrate_against_cmfs((wl, p.sum(axis=1)), (1,))[0, 0])
+    y_white = K_M_LM_PER_W * float(integrate_against_cmfs((wl, p.sum(axis=1)), (1,))[0, 0])
     scale = config.white_luminance_cd_m2 * (1.0 - 1.0 / config.contrast_ratio) / y_white
     p = p * scale
     black = p.sum(axis=1) / (config.contrast_ratio - 1.0)  # = white / CR with white = black + Σ p
     for a in (wl, p, black, gains):
         a.setflags(write=False)
-    ylum = K_M_LM_PER_W * _integrate_against_cmfs((wl, p), (1,))[:, 0]
+    ylum = K_M_LM_PER_W * integrate_against_cmfs((wl, p), (1,))[:, 0]
     ylum.setflags(write=False)
     return DisplaySpectra(wl, p, black, gains, ylum)
 

@@ -42,7 +42,7 @@ from .paraxial import paraxial_image
 from .trace import TraceResult, trace_rays
 
 __all__ = ["FocusResult", "pupil_disk", "random_pupil_disk", "field_rays", "trace_field", "spot_points", "rms_spot_radius",
-           "best_focus", "CRITERIA", "DEFAULT_WAVELENGTHS_NM"]
+           "best_focus", "weighted_quantile", "weighted_median", "CRITERIA", "DEFAULT_WAVELENGTHS_NM"]
 
 CRITERIA = ("peak", "rms")
 #: F, d, C lines
@@ -147,15 +147,20 @@ class FocusResult:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
+def weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
     """The smallest ``x`` whose cumulative weight reaches the fraction ``q`` of the total."""
     o = np.argsort(x)
     cw = np.cumsum(w[o])
     return float(x[o][np.searchsorted(cw, q * cw[-1])])
 
 
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    return _weighted_quantile(x, w, 0.5)
+def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    """:func:`weighted_quantile` at ``q = 0.5``."""
+    return weighted_quantile(x, w, 0.5)
+
+
+# the names used inside optics before they were public
+_weighted_quantile, _weighted_median = weighted_quantile, weighted_median
 
 
 def _bundles(lens, object_distance_mm, fields_deg, wavelengths_nm, n_pupil):

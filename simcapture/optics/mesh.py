@@ -34,6 +34,7 @@ normal and takes its side from it).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -41,7 +42,7 @@ import numpy as np
 
 from .lens import Lens, Surface
 
-__all__ = ["LensMesh", "tessellate", "surface_rings", "Piece"]
+__all__ = ["LensMesh", "tessellate", "surface_rings", "Piece", "stop_annulus"]
 
 _BASE_SEGMENTS = 8
 
@@ -424,3 +425,21 @@ def tessellate(lens: Lens, sag_tolerance_mm: float = 1e-4) -> LensMesh:
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     f = np.vstack(bld.f)
     return LensMesh(v, f, n, float(worst), tol, nrings, int(max_m), time.perf_counter() - t0, lens.name)
+
+
+def stop_annulus(z_mm: float, inner_radius_mm: float, outer_radius_mm: float = 100.0, segments: int = 256):
+    """Vertices (V,3), faces (F,3), normals (V,3) of a flat ring in the plane z (an aperture stop).
+
+    The inner polygon circumscribes the hole's circle (vertices at r / cos(pi/N)), so the opening is
+    never smaller than the stop.
+    """
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    r_in = inner_radius_mm / math.cos(math.pi / segments)
+    inner = np.column_stack([r_in * np.cos(a), r_in * np.sin(a), np.full(segments, z_mm)])
+    outer = np.column_stack([outer_radius_mm * np.cos(a), outer_radius_mm * np.sin(a), np.full(segments, z_mm)])
+    V = np.vstack([inner, outer])
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    F = np.vstack([np.column_stack([i, segments + i, segments + j]), np.column_stack([i, segments + j, j])])
+    N = np.tile([0.0, 0.0, -1.0], (len(V), 1))
+    return V, F.astype(np.uint32), N

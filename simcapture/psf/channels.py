@@ -66,6 +66,8 @@ from simcapture.psf.maps import PSFMap, PSFMapError, compute_psf_map, splat_bili
 __all__ = [
     "ChannelPSFMap",
     "SPACES",
+    "ChannelWeighting",
+    "display_channel_weighting",
     "white_band_weights",
     "output_band_weights",
     "channel_psf_map",
@@ -109,6 +111,48 @@ class ChannelPSFMap:
     @property
     def half_px(self) -> int:
         return int(self.psfs.shape[-1] // 2)
+
+
+@dataclass(frozen=True)
+class ChannelWeighting:
+    """What weights the band PSFs into channel PSFs for a display capture (module docstring, 1-2).
+
+    qe : (B, 3) display-white photon-weighted band QE.
+    white_radiance : (B,) band radiance of the display white (primaries + black), W·sr⁻¹·m⁻²·nm⁻¹.
+    wb_gains : (3,) display white balance ``g``.
+    colour_matrix : (3, 3) colour matrix ``M`` (white-balanced camera RGB -> linear sRGB).
+    mix : ``M · diag(g)`` for ``space="capture_rgb"``, None for ``space="camera"``.
+    space : one of :data:`SPACES`.
+    """
+
+    qe: np.ndarray
+    white_radiance: np.ndarray
+    wb_gains: np.ndarray
+    colour_matrix: np.ndarray
+    mix: np.ndarray | None
+    space: str
+
+
+def display_channel_weighting(bands, lcd, sensor, *, space: str = "capture_rgb") -> ChannelWeighting:
+    """The renderer's channel weighting for ``lcd`` seen by ``sensor`` in ``bands``: QE, white, WB, matrix.
+
+    The same QE (:func:`simcapture.camera.display_band_qe`), white balance and colour matrix
+    (:mod:`simcapture.camera.isp`) the capture's sensor and ISP use, so the PSFs are those of
+    ``capture_rgb.exr`` (or of the camera channels, ``space="camera"``).
+    """
+    from simcapture.camera import display_band_qe
+    from simcapture.camera.isp import display_colour_matrix, display_white_balance
+    from simcapture.display import black_band_radiance, primaries_band_radiance
+
+    if space not in SPACES:
+        raise ValueError(f"space: got {space!r}, expected one of {SPACES}")
+    qe = display_band_qe(bands, lcd, sensor)
+    white = primaries_band_radiance(bands, lcd).sum(axis=1) + black_band_radiance(bands, lcd)
+    g = display_white_balance(bands, lcd, sensor, qe=qe)
+    M = display_colour_matrix(bands, lcd, sensor, wb_gains=g, qe=qe)
+    mix = None if space == "camera" else M @ np.diag(g)
+    return ChannelWeighting(qe=qe, white_radiance=white, wb_gains=np.asarray(g), colour_matrix=np.asarray(M),
+                            mix=mix, space=space)
 
 
 def white_band_weights(psf_map: PSFMap, bands, qe, white_radiance, *, fld: int, pixel_pitch_um: float) -> np.ndarray:

@@ -81,7 +81,7 @@ class MitsubaMeshTracer:
         self.mesh_info = {"triangles": mesh.n_triangles, "max_sag_error_mm": float(mesh.max_sag_error_mm)}
         shapes = {"type": "scene", "lens": mesh.to_mitsuba("lens")}
         if lens.stop is not None:
-            from simcapture.render.scene import stop_annulus
+            from simcapture.optics.mesh import stop_annulus
 
             V, F, N = stop_annulus(lens.stop.z_mm, 0.5 * lens.stop.diameter_mm)
             stop = mi.Mesh("stop", len(V), len(F), has_vertex_normals=True)

@@ -52,7 +52,7 @@ import numpy as np
 
 from .params import CaptureParams, ParameterError, scene_parameter_names
 
-__all__ = ["ScenePlan", "plan_scene", "RenderScene", "chief_ray_mapping", "stop_annulus", "LensError",
+__all__ = ["ScenePlan", "plan_scene", "RenderScene", "chief_ray_mapping", "LensError",
            "NATIVE_PIXEL_PITCH_UM"]
 
 #: Sony ILCE-7M2 pixel pitch (DESIGN.md): the focus criterion's pixel, independent of binning.
@@ -185,7 +185,7 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
     if lens.kind == "ideal":
         # the chief ray through the lens centre is undeviated: r = rho * s / o at any film distance
         return {"rho_mm": rho, "r_film_mm": rho * sensor_z_mm / object_distance_mm, "method": "ideal chief ray"}
-    from simcapture.optics.focus import _weighted_median, random_pupil_disk
+    from simcapture.optics.focus import random_pupil_disk, weighted_median
     from simcapture.optics.trace import trace_rays
 
     pupil = random_pupil_disk(n_pupil, 0) * (0.5 * lens.stop.diameter_mm)
@@ -202,7 +202,7 @@ def chief_ray_mapping(lens, sensor_z_mm: float, object_distance_mm: float, wavel
             r_out.append(np.nan)
             trans.append(0.0)
             continue
-        r_out.append(-_weighted_median(xy[:, 1], w))
+        r_out.append(-weighted_median(xy[:, 1], w))
         trans.append(float(w.mean()))
     r_out = np.asarray(r_out)
     ok = np.isfinite(r_out)
@@ -243,24 +243,6 @@ def _fit_gt_distortion(mapping: dict, v_mm: float, o_mm: float, mode: str, r_max
     return {"mode": mode, "g0": g0, "k1": k1, "k2": k2, "k3": k3, "fit_max_error_um": resid_um,
             "fit_rms_error_um": float(np.sqrt(np.mean(err ** 2))) if len(err) else 0.0,
             "distortion_at_edge_percent": float((g[-1] / g0_par - 1) * 100) if len(g) else 0.0}
-
-
-def stop_annulus(z_mm: float, inner_radius_mm: float, outer_radius_mm: float = 100.0, segments: int = 256):
-    """Vertices (V,3), faces (F,3), normals (V,3) of a flat ring in the plane z (an aperture stop).
-
-    The inner polygon circumscribes the hole's circle (vertices at r / cos(pi/N)), so the opening is
-    never smaller than the stop.
-    """
-    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
-    r_in = inner_radius_mm / math.cos(math.pi / segments)
-    inner = np.column_stack([r_in * np.cos(a), r_in * np.sin(a), np.full(segments, z_mm)])
-    outer = np.column_stack([outer_radius_mm * np.cos(a), outer_radius_mm * np.sin(a), np.full(segments, z_mm)])
-    V = np.vstack([inner, outer])
-    i = np.arange(segments)
-    j = (i + 1) % segments
-    F = np.vstack([np.column_stack([i, segments + i, segments + j]), np.column_stack([i, segments + j, j])])
-    N = np.tile([0.0, 0.0, -1.0], (len(V), 1))
-    return V, F.astype(np.uint32), N
 
 
 def _display_plan(p: CaptureParams, lcd, mapping: dict, film_half_mm: tuple[float, float]) -> dict:
@@ -455,7 +437,7 @@ class RenderScene:
             if "lens" not in shape_ids or "stop" not in shape_ids:
                 raise ParameterError(f"scene file {str(path)!r} needs placeholder shapes 'lens' and 'stop' for "
                                      f"lens {p.lens!r}")
-            from simcapture.optics.mesh import tessellate
+            from simcapture.optics.mesh import stop_annulus, tessellate
 
             mesh = tessellate(plan.lens, sag_tolerance_mm=sag_tolerance_mm)
             self._set_mesh("lens", mesh.vertices, mesh.faces, mesh.normals)

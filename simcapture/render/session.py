@@ -43,7 +43,7 @@ import platform
 import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
@@ -109,6 +109,15 @@ def _versions() -> dict:
         except PackageNotFoundError:
             out[pkg] = None
     return out
+
+
+class _Display(NamedTuple):
+    """One capture's display stage: linear drive ``lin (H, W, 3)``, primaries' band radiance ``P (B, 3)``
+    and black-level band radiance ``black (B,)`` (W·sr⁻¹·m⁻²·nm⁻¹)."""
+
+    lin: np.ndarray
+    P: np.ndarray
+    black: np.ndarray
 
 
 def _seed(*parts: int) -> int:
@@ -224,16 +233,58 @@ class CaptureSession:
         """Render one capture of ``image`` and write its files into ``out_dir``; returns the record.
 
         ``overrides`` may change :data:`PER_CAPTURE_OVERRIDES` (no reload); anything else needs a new
-        session.
+        session. The stages, in the order of the pipeline diagram (README): :meth:`_apply_overrides`,
+        :meth:`_display_stage`, :meth:`_bands_fast` or :meth:`_bands_trace`, :meth:`_ground_truth`,
+        :meth:`_sensor_stage`, :meth:`_isp_stage`, :meth:`_write_files` and :meth:`_record`.
         """
         import dataclasses
 
         from simcapture import io
-        from simcapture.camera import compute_raw, display_band_qe, photons_per_pixel, sensor_band_qe
-        from simcapture.camera.isp import IspConfig, apply_colour_matrix, process_raw, srgb_encode
 
         t_start = time.perf_counter()
-        p = self.params
+        p = self._apply_overrides(seed, overrides)
+        out = Path(out_dir if out_dir is not None else p.out)
+        io.ensure_writable_dir(out)  # fail before rendering, not after
+        cfg = dataclasses.replace(self.sensor_config, iso=p.iso, exposure_s=p.exposure_s)
+        disp = self._display_stage(image, p)
+        K = max(1, min(p.batches, p.spp))
+
+        bar = self._progress_bar(K)
+        import drjit as dr
+
+        jit = self.scene.jit
+        if jit:
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+            dr.kernel_history()
+        try:
+            if self.method == "fast":
+                E, per_band, rel_total = self._bands_fast(disp, p, bar, K)
+            else:
+                E, per_band, rel_total = self._bands_trace(disp, p, bar, K)
+            tg = time.perf_counter()
+            E_gt = self._ground_truth(disp, p, bar)
+            gt_time = time.perf_counter() - tg
+        finally:
+            if bar:
+                bar.close()
+            if jit:
+                dr.set_flag(dr.JitFlag.KernelHistory, False)
+        render_time = time.perf_counter() - t_start
+
+        sens, switches, qe, qe_display = self._sensor_stage(E, cfg, p)
+        rgb, isp_info, gt_rgb = self._isp_stage(sens, E_gt, cfg, qe, qe_display)
+        files, scale = self._write_files(out, sens, rgb, gt_rgb, E if save_bands else None)
+        total_time = time.perf_counter() - t_start
+        record = self._record(
+            p, image, K, cfg, sens, switches, isp_info, per_band, rel_total, scale, out, files,
+            {"session_load": self.load_time_s, "lit_pass": self.lit_time_s, "render": render_time,
+             "gt": gt_time, "total": total_time})
+        io.write_json(out / "capture.json", record)
+        return record
+
+    # -- stages of one capture, in pipeline order ----------------------------------------------------
+    def _apply_overrides(self, seed, overrides) -> CaptureParams:
+        """Validate the per-capture ``overrides`` (and ``seed``); the session's parameters with them applied."""
         ov = dict(overrides or {})
         bad = sorted(set(ov) - set(PER_CAPTURE_OVERRIDES))
         if bad:
@@ -249,112 +300,117 @@ class CaptureSession:
             ov["seed"] = seed
         if "seed" in ov and int(ov["seed"]) < 0:
             raise ParameterError(f"seed = {ov['seed']!r} must be >= 0")
-        p = p.replace(**{k: (int(v) if k in ("spp", "batches", "gt_spp", "seed") else float(v)) for k, v in ov.items()})
-        out = Path(out_dir if out_dir is not None else p.out)
-        io.ensure_writable_dir(out)  # fail before rendering, not after
-        cfg = dataclasses.replace(self.sensor_config, iso=p.iso, exposure_s=p.exposure_s)
-        has_display = self.scene.has_display
-        if has_display:
+        return self.params.replace(**{k: (int(v) if k in ("spp", "batches", "gt_spp", "seed") else float(v))
+                                      for k, v in ov.items()})
+
+    def _display_stage(self, image, p: CaptureParams) -> "_Display | None":
+        """Linear drive and band radiance of the displayed ``image``; None for a scene of its own emitters."""
+        if self.scene.has_display:
             lin = self._display_linear(image if image is not None else p.image)
             P, black = self._band_radiance()
-        elif image is not None:
+            return _Display(lin, P, black)
+        if image is not None:
             raise ParameterError(f"scene {str(p.scene_file)!r} has no display: it renders its own emitters, "
                                  f"an image cannot be shown")
-        H, W = p.resolution[1], p.resolution[0]
+        return None
+
+    def _progress_bar(self, K: int):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=len(self.bands) * K + (4 if self.scene.has_display else 1), unit="pass",
+                    dynamic_ncols=True, bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
+
+    def _bands_fast(self, disp: "_Display | None", p: CaptureParams, bar, K: int):
+        """Band film irradiance ``E (B, H, W)`` by the PSF-based path (:mod:`simcapture.psf.fast`)."""
+        t0 = time.perf_counter()
+        from simcapture.psf.fast import PanelGeometry
+
+        if disp is None:
+            raise ParameterError("--method fast renders a display image; this scene has no display")
         B = len(self.bands)
-        K = max(1, min(p.batches, p.spp))
-        spp_b = [p.spp // K + (1 if j < p.spp % K else 0) for j in range(K)]
+        Lb = np.stack([disp.black[b] + disp.lin @ disp.P[b] for b in range(B)])
+        w_mm, h_mm = self.lcd.shown_size_mm
+        E, info = self._fast_renderer().render_bands(
+            Lb, PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm),
+            background_radiance=0.0)
+        E = np.asarray(E, np.float32)
+        per_band = [{"center_nm": float(c), "time_s": (time.perf_counter() - t0) / B} for c in self.bands.center_nm]
+        if bar:
+            bar.update(B * K)
+        return E, per_band, float("nan")
 
-        bar = None
-        if self.progress:
-            from tqdm import tqdm
+    def _bands_trace(self, disp: "_Display | None", p: CaptureParams, bar, K: int):
+        """Band film irradiance ``E (B, H, W)`` traced by Mitsuba in ``K`` independent batches per band.
 
-            bar = tqdm(total=B * K + (4 if has_display else 1), unit="pass", dynamic_ncols=True,
-                       bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
+        Returns ``E``, the per-band records and the RMS relative Monte-Carlo error of the band-width-weighted
+        irradiance (nan for ``K = 1``).
+        """
         import drjit as dr
 
+        H, W = p.resolution[1], p.resolution[0]
+        B = len(self.bands)
         jit = self.scene.jit
-        if jit:
-            dr.set_flag(dr.JitFlag.KernelHistory, True)
-            dr.kernel_history()
+        spp_b = [p.spp // K + (1 if j < p.spp % K else 0) for j in range(K)]
         # float32 band images: a 6000x4000 capture with 10 bands holds ~1 GB here, not 2
         E = np.zeros((B, H, W), np.float32)
         total_batches = np.zeros((K, H, W), np.float32)
         per_band = []
-        try:
-            if self.method == "fast":
-                t0 = time.perf_counter()
-                from simcapture.psf.fast import PanelGeometry
-
-                if not has_display:
-                    raise ParameterError("--method fast renders a display image; this scene has no display")
-                Lb = np.stack([black[b] + lin @ P[b] for b in range(B)])
-                w_mm, h_mm = self.lcd.shown_size_mm
-                E, info = self._fast_renderer().render_bands(
-                    Lb, PanelGeometry(w_mm, h_mm, center_x_mm=p.display_x_mm, center_y_mm=p.display_y_mm),
-                    background_radiance=0.0)
-                E = np.asarray(E, np.float32)
-                per_band = [{"center_nm": float(c), "time_s": (time.perf_counter() - t0) / B} for c in self.bands.center_nm]
-                rel_total = float("nan")
+        for b in range(B):
+            tb = time.perf_counter()
+            lam = float(self.bands.center_nm[b])
+            self.scene.set_eta(self.eta[b])
+            if disp is not None:
+                self.scene.set_display(disp.black[b] + disp.lin @ disp.P[b])
+            imgs = np.zeros((K, H, W), np.float32)
+            for j in range(K):
                 if bar:
-                    bar.update(B * K)
-            else:
-                for b in range(B):
-                    tb = time.perf_counter()
-                    lam = float(self.bands.center_nm[b])
-                    self.scene.set_eta(self.eta[b])
-                    if has_display:
-                        self.scene.set_display(black[b] + lin @ P[b])
-                    imgs = np.zeros((K, H, W), np.float32)
-                    for j in range(K):
-                        if bar:
-                            bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
-                        imgs[j] = self.scene.render_pixels("camera", self.lit_idx, spp_b[j], _seed(p.seed, b, j, 1))
-                        if bar:
-                            bar.update(1)
-                    E[b] = np.tensordot(np.asarray(spp_b, float), imgs, axes=1) / p.spp
-                    total_batches += imgs * self.bands.width_nm[b]
-                    hits = None
-                    if jit:
-                        hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
-                        hits = {"kernels": len(hist), "cache_hits": int(sum(bool(k.get("cache_hit")) for k in hist)),
-                                "codegen_backend_ms": float(sum(k.get("codegen_time", 0) + k.get("backend_time", 0)
-                                                                for k in hist))}
-                    lit_mask = np.zeros(H * W, bool)
-                    lit_mask[self.lit_idx] = True
-                    per_band.append({"center_nm": lam, "width_nm": float(self.bands.width_nm[b]),
-                                     "eta": self.eta[b], "time_s": time.perf_counter() - tb,
-                                     "mc_rel_error": mc_relative_error(imgs, lit_mask.reshape(H, W) & (E[b] > 0))
-                                     if K > 1 else None, "jit": hits})
-                m = total_batches.mean(axis=0) > 0
-                rel_total = mc_relative_error(total_batches, m) if K > 1 else float("nan")
-            # ground truth: four linear renders of the ideal lens
-            tg = time.perf_counter()
-            basis = ([np.ones(lin.shape[:2], np.float32)] + [lin[..., c] for c in range(3)]) if has_display else [None]
-            G = np.zeros((len(basis), H, W))
-            for c, img in enumerate(basis):
-                if bar:
-                    bar.set_description(f"ground truth {c + 1}/{len(basis)}, {p.gt_spp} spp")
-                if img is not None:
-                    self.scene.set_display(img)
-                G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))
+                    bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
+                imgs[j] = self.scene.render_pixels("camera", self.lit_idx, spp_b[j], _seed(p.seed, b, j, 1))
                 if bar:
                     bar.update(1)
-            G *= self.gt_scale["ratio"]  # the capture's flat-field level (capture/GT for a uniform display)
-            if has_display:
-                E_gt = black[:, None, None] * G[0] + np.einsum("bc,chw->bhw", P, G[1:])
-            else:
-                E_gt = np.broadcast_to(G[0], (B, H, W))
-            gt_time = time.perf_counter() - tg
-        finally:
-            if bar:
-                bar.close()
+            E[b] = np.tensordot(np.asarray(spp_b, float), imgs, axes=1) / p.spp
+            total_batches += imgs * self.bands.width_nm[b]
+            hits = None
             if jit:
-                dr.set_flag(dr.JitFlag.KernelHistory, False)
-        render_time = time.perf_counter() - t_start
+                hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
+                hits = {"kernels": len(hist), "cache_hits": int(sum(bool(k.get("cache_hit")) for k in hist)),
+                        "codegen_backend_ms": float(sum(k.get("codegen_time", 0) + k.get("backend_time", 0)
+                                                        for k in hist))}
+            lit_mask = np.zeros(H * W, bool)
+            lit_mask[self.lit_idx] = True
+            per_band.append({"center_nm": lam, "width_nm": float(self.bands.width_nm[b]),
+                             "eta": self.eta[b], "time_s": time.perf_counter() - tb,
+                             "mc_rel_error": mc_relative_error(imgs, lit_mask.reshape(H, W) & (E[b] > 0))
+                             if K > 1 else None, "jit": hits})
+        m = total_batches.mean(axis=0) > 0
+        rel_total = mc_relative_error(total_batches, m) if K > 1 else float("nan")
+        return E, per_band, rel_total
 
-        # sensor and ISP
-        from simcapture.camera import NoiseSwitches
+    def _ground_truth(self, disp: "_Display | None", p: CaptureParams, bar) -> np.ndarray:
+        """Band film irradiance of the ideal lens, ``E_gt (B, H, W)``, from four linear renders."""
+        H, W = p.resolution[1], p.resolution[0]
+        B = len(self.bands)
+        basis = ([np.ones(disp.lin.shape[:2], np.float32)] + [disp.lin[..., c] for c in range(3)]) \
+            if disp is not None else [None]
+        G = np.zeros((len(basis), H, W))
+        for c, img in enumerate(basis):
+            if bar:
+                bar.set_description(f"ground truth {c + 1}/{len(basis)}, {p.gt_spp} spp")
+            if img is not None:
+                self.scene.set_display(img)
+            G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))
+            if bar:
+                bar.update(1)
+        G *= self.gt_scale["ratio"]  # the capture's flat-field level (capture/GT for a uniform display)
+        if disp is not None:
+            return disp.black[:, None, None] * G[0] + np.einsum("bc,chw->bhw", disp.P, G[1:])
+        return np.broadcast_to(G[0], (B, H, W))
+
+    def _sensor_stage(self, E: np.ndarray, cfg, p: CaptureParams):
+        """Raw DN of the film irradiance ``E`` (seeded noise); returns ``(sens, switches, qe, qe_display)``."""
+        from simcapture.camera import NoiseSwitches, compute_raw, display_band_qe, sensor_band_qe
 
         switches = (NoiseSwitches() if p.noise == "all" else NoiseSwitches.none() if p.noise == "none"
                     else NoiseSwitches.only(*p.noise.split(",")))
@@ -364,8 +420,15 @@ class CaptureSession:
         # average for a scene of spectrally flat emitters (exact there). The ISP calibrates on the lab display,
         # so its white balance and colour matrix always use the display-weighted QE.
         qe_display = display_band_qe(self.bands, self.lcd, cfg)
-        qe = qe_display if has_display else sensor_band_qe(self.bands, cfg)
+        qe = qe_display if self.scene.has_display else sensor_band_qe(self.bands, cfg)
         sens = compute_raw(E, self.bands, cfg, rng, switches, qe=qe)
+        return sens, switches, qe, qe_display
+
+    def _isp_stage(self, sens, E_gt: np.ndarray, cfg, qe: np.ndarray, qe_display: np.ndarray):
+        """Linear sRGB of the raw, and of the ground truth with the same gains; ``(rgb, isp_info, gt_rgb)``."""
+        from simcapture.camera import photons_per_pixel
+        from simcapture.camera.isp import IspConfig, apply_colour_matrix, process_raw
+
         # display white balance and colour matrix: the lab's calibration display (also for 3-D scenes)
         rgb, isp_info = process_raw(sens.raw_dn, cfg, IspConfig(), bands=self.bands, lcd=self.lcd, qe=qe_display)
         photons = photons_per_pixel(E_gt, self.bands, cfg.pixel_pitch_um, cfg.exposure_s)  # (B, H, W)
@@ -374,9 +437,13 @@ class CaptureSession:
         gt_rgb = norm * np.asarray(isp_info["wb_gains"])[None, None, :]
         if isp_info["colour_matrix"] is not None:
             gt_rgb = apply_colour_matrix(gt_rgb, np.asarray(isp_info["colour_matrix"]))
-        gt_rgb = gt_rgb.astype(np.float32)
+        return rgb, isp_info, gt_rgb.astype(np.float32)
 
-        # files: data first, the record last
+    def _write_files(self, out: Path, sens, rgb, gt_rgb, E: np.ndarray | None):
+        """The data files (atomic; ``bands.exr`` when ``E`` is given); returns ``(files, preview_scale)``."""
+        from simcapture import io
+        from simcapture.camera.isp import srgb_encode
+
         scale = float(np.percentile(gt_rgb, _PREVIEW_PERCENTILE))
         scale = _PREVIEW_LEVEL / scale if scale > 0 else 1.0
         files = {}
@@ -388,12 +455,19 @@ class CaptureSession:
                                            header={"units": "linear sRGB, same scale as capture_rgb"})
         files["capture.png"] = io.write_png(out / "capture.png", srgb_encode(rgb * scale))
         files["gt.png"] = io.write_png(out / "gt.png", srgb_encode(gt_rgb * scale))
-        if save_bands:
+        if E is not None:
             chans = {f"E_{c:.1f}nm": E[b].astype(np.float32) for b, c in enumerate(self.bands.center_nm)}
             files["bands.exr"] = io.write_exr(out / "bands.exr", chans,
                                               header={"units": "film irradiance W m^-2 nm^-1 (band average)"})
-        total_time = time.perf_counter() - t_start
-        record = {
+        return files, scale
+
+    def _record(self, p, image, K, cfg, sens, switches, isp_info, per_band, rel_total, scale, out, files,
+                times_s) -> dict:
+        """The capture's record (``capture.json``)."""
+        import dataclasses
+
+        has_display = self.scene.has_display
+        return {
             "scene_file": str(p.scene_file), "method": self.method, "params": p.to_dict(),
             "defines": dict(p.raw), "seed": p.seed, "spp": p.spp, "batches": K, "gt_spp": p.gt_spp,
             "image": (image if isinstance(image, str) else (p.image if image is None else "array"))
@@ -407,10 +481,7 @@ class CaptureSession:
             "mc_rel_error": rel_total if np.isfinite(rel_total) else None,
             "mc_error_method": f"RMS over lit pixels of the standard error of the mean of {K} independent batches, "
                                f"of the band-width-weighted irradiance, relative to its mean",
-            "times_s": {"session_load": self.load_time_s, "lit_pass": self.lit_time_s, "render": render_time,
-                        "gt": gt_time, "total": total_time},
+            "times_s": times_s,
             "preview_scale": scale, "out_dir": str(out),
             "files": {k: str(v) for k, v in files.items()} | {"capture.json": str(out / "capture.json")},
         }
-        io.write_json(out / "capture.json", record)
-        return record

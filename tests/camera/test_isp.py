@@ -60,12 +60,12 @@ def test_gray_world():
 
 def test_colour_matrix_maps_primaries_to_their_srgb():
     """Tolerance 5e-4 (float32 raw, IEC matrix rounding): over the display the 3x3 map is exact."""
-    from simcapture.display.lcd import _integrate_against_cmfs
+    from simcapture.display.lcd import integrate_against_cmfs
 
     b, lcd, cfg = get_bands("visible_30nm"), get_lcd(), get_sensor()
     s = display_spectra(lcd)
-    X = _integrate_against_cmfs((s.wavelength_nm, s.primaries), (0, 1, 2))
-    x0 = _integrate_against_cmfs((s.wavelength_nm, s.black), (0, 1, 2))[0]
+    X = integrate_against_cmfs((s.wavelength_nm, s.primaries), (0, 1, 2))
+    x0 = integrate_against_cmfs((s.wavelength_nm, s.black), (0, 1, 2))[0]
     Y_white = (X.sum(0) + x0)[1]
     white = None
     for c, code in enumerate([(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]):

@@ -46,9 +46,9 @@ class TestPhotometry:
         xy = colour.XYZ_to_xy(colour.sd_to_XYZ(sd, illuminant=None, k=683, method="Integration"))
         # colour resamples the 5-nm data with Sprague interpolation (ours: linear): 5e-4 in xy
         np.testing.assert_allclose(xy, [0.3127, 0.3290], atol=5e-4)
-        from simcapture.display.lcd import _integrate_against_cmfs
+        from simcapture.display.lcd import integrate_against_cmfs
 
-        X, Y, Z = _integrate_against_cmfs((s.wavelength_nm, s.white), (0, 1, 2))[0]
+        X, Y, Z = integrate_against_cmfs((s.wavelength_nm, s.white), (0, 1, 2))[0]
         np.testing.assert_allclose([X / (X + Y + Z), Y / (X + Y + Z)], [0.3127, 0.3290], atol=1e-12)
         native = display_spectra(get_lcd(white_point=None))
         np.testing.assert_array_equal(native.channel_gains, 1.0)
