@@ -451,3 +451,28 @@ def band_model_error(emission_spectra, camera_sensitivity, bands: Bands, band_qe
     A = np.einsum("bc,bk->ck", photons, q)
     white = W.sum(axis=0)
     return (A - W) / np.where(white > 0, white, 1.0)[None, :]
+
+
+def band_inverse_cdf(spectrum, lo_nm: float, hi_nm: float, n: int = 256) -> np.ndarray:
+    """Wavelengths ``λ(u_k)``, ``u_k = k / n`` (``k = 0..n``), of the inverse CDF of ``spectrum`` on ``[lo, hi]`` nm.
+
+    The sampling density of a band's continuous-wavelength render: a sample with a uniform (stratified)
+    ``u`` gets the wavelength ``λ(u)`` by linear interpolation of this table, i.e. it is drawn with a
+    density proportional to ``spectrum`` (piecewise linear on a 0.25 nm grid, as tabulated) inside the
+    band. ``spectrum``: anything :func:`as_spectral_table` takes, one channel; where it vanishes on the
+    whole band the density is uniform. The CDF's discretisation error is below 1/n in ``u``.
+    """
+    if not hi_nm > lo_nm:
+        raise ValueError(f"band_inverse_cdf: upper edge {hi_nm} nm must exceed the lower edge {lo_nm} nm")
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"band_inverse_cdf: n must be an integer >= 1, got {n!r}")
+    wl, val = as_spectral_table(spectrum)
+    grid = np.linspace(lo_nm, hi_nm, max(9, int(math.ceil((hi_nm - lo_nm) / 0.25)) + 1))
+    dens = np.clip(np.interp(grid, wl, np.asarray(val, dtype=np.float64).reshape(len(wl), -1)[:, 0]), 0.0, None)
+    if not dens.sum() > 0:
+        dens = np.ones_like(grid)
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(grid))])
+    cdf /= cdf[-1]
+    # strictly increasing for the inversion (flat stretches, where the density is 0, are skipped over)
+    keep = np.concatenate([[True], np.diff(cdf) > 0])
+    return np.interp(np.linspace(0.0, 1.0, n + 1), cdf[keep], grid[keep])

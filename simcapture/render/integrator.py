@@ -9,8 +9,15 @@ measured). This integrator
 - follows, at every dielectric interface, the **refracted** ray deterministically and multiplies the
   path weight by the unpolarised Fresnel transmittance ``1 - F`` (ghosts from internal reflections
   are dropped: a stated approximation; total internal reflection ends the path with weight 0);
-- reads the IOR from an opaque one-element array (:meth:`LensFollowIntegrator.set_eta`): a new band
-  reuses the compiled kernel;
+- reads the IOR from an opaque array (:meth:`LensFollowIntegrator.set_eta`,
+  :meth:`LensFollowIntegrator.set_eta_table`): a new band reuses the compiled kernel;
+- **continuous dispersion** (:meth:`~LensFollowIntegrator.set_eta_table`): each sample carries its own
+  wavelength inside the band and refracts with the lens IOR of that wavelength. The table holds
+  ``eta(λ(u))`` at ``N + 1`` equally spaced ``u`` in [0, 1], where ``λ(u)`` is the band's inverse CDF of the
+  sampling density (the display white's spectral radiance in the band,
+  :func:`simcapture.spectral.band_inverse_cdf`); a sample's ``u`` is stratified over the samples of
+  its pixel (``wavelength_u``, set by :meth:`simcapture.render.scene.RenderScene.render_pixels`), else
+  drawn from the sampler. The estimator is in :mod:`simcapture.render.session`;
 - adds the emission of the first emitter hit (front side), ends the path on any other surface
   (the aperture stop, lens barrel: absorbing).
 
@@ -62,6 +69,10 @@ def _make_class():
             self._eta_value = float(props.get("eta", 1.4906))
             self._check_eta(self._eta_value)
             self.eta = self._opaque(self._eta_value)
+            self._eta_table = None       # opaque (N+1,) eta(lambda(u)); None: the constant eta
+            self._eta_table_host = None
+            #: per-lane wavelength coordinate u in [0, 1) for the next ``sample`` call (None: sampler)
+            self.wavelength_u = None
             self._lens_cache: tuple | None = None
 
         @staticmethod
@@ -76,11 +87,49 @@ def _make_class():
             return dr.scalar.ArrayXf([float(value)])
 
         def set_eta(self, value: float) -> None:
-            """Set the lens IOR for the next render (no recompile under JIT)."""
+            """Set one lens IOR for the next render (no recompile under JIT); clears the eta table."""
             value = float(value)
             self._check_eta(value)
             self._eta_value = value
             self.eta = self._opaque(value)
+            self._eta_table = self._eta_table_host = None
+
+        def set_eta_table(self, table) -> None:
+            """Per-sample IOR: ``table[k] = eta(lambda(k / N))`` for ``k = 0..N`` (N >= 1, fixed per session).
+
+            A sample with wavelength coordinate ``u`` refracts with the linear interpolation of the table
+            at ``u N``. The table's size is part of the compiled kernel; its values are opaque.
+            """
+            import numpy as np
+
+            t = np.asarray(table, dtype=np.float64).ravel()
+            if t.size < 2 or not np.all(np.isfinite(t)) or t.min() <= 0:
+                raise ValueError(f"lensfollow: eta table needs >= 2 positive finite values, got {t[:4]}...")
+            self._eta_value = float(t[t.size // 2])
+            self.eta = self._opaque(self._eta_value)
+            self._eta_table_host = t
+            if dr.is_jit_v(mi.Float):
+                self._eta_table = dr.opaque(mi.Float, mi.Float(t.astype(np.float32)))
+            else:
+                self._eta_table = t
+
+        def _eta_for(self, sampler, active):
+            """The IOR of each lane: the constant, or the table at the lane's wavelength coordinate."""
+            jit = dr.is_jit_v(mi.Float)
+            if self._eta_table is None:
+                return self.eta if jit else self.eta[0]
+            u = self.wavelength_u if self.wavelength_u is not None else sampler.next_1d(active)
+            n = len(self._eta_table_host) - 1
+            x = dr.clip(u, 0.0, 1.0) * n
+            if jit:
+                i = mi.UInt32(dr.clip(mi.Int32(dr.floor(x)), 0, n - 1))
+                f = x - mi.Float(i)
+                a = dr.gather(mi.Float, self._eta_table, i, active)
+                b = dr.gather(mi.Float, self._eta_table, i + 1, active)
+                return dr.fma(f, b - a, a)
+            import numpy as np
+
+            return float(np.interp(float(x), np.arange(n + 1), self._eta_table_host))
 
         def eta_value(self) -> float:
             return self._eta_value
@@ -108,7 +157,7 @@ def _make_class():
             return self._lens_cache[1]
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            eta = self.eta if dr.is_jit_v(mi.Float) else self.eta[0]
+            eta = self._eta_for(sampler, active)
             lens_shapes = self._lens_shapes(scene)
             ray = mi.Ray3f(ray)
             throughput = mi.Spectrum(1.0)

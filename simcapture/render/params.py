@@ -43,6 +43,8 @@ noise                        sensor noise sources: ``all``, ``none`` or a comma 
                              (``shot,read,dark,prnu,dsnu,quantisation``); disabled stages are skipped
 integrator                   ``lensfollow`` (fast, no ghosts) or ``path`` (Mitsuba's, ghosts)
 max_depth                    path length limit (``path`` needs >= 3 for two refractions, 5 for ghosts)
+dispersion                   ``continuous`` (default: every sample refracts at its own wavelength in its
+                             band) or ``band`` (one IOR per band, at its centre: for comparison)
 ================== ========= ====================================================================
 """
 
@@ -166,6 +168,7 @@ class CaptureParams:
     integrator: str = "lensfollow"
     max_depth: int = 5
     noise: str = "all"
+    dispersion: str = "continuous"
     raw: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
 
     @property
@@ -244,6 +247,7 @@ PARAMETERS = {
     "integrator": ("integrator", lambda n, v: _choice(n, v, ("lensfollow", "path"))),
     "max_depth": ("max_depth", lambda n, v: _int(n, v, minimum=1)),
     "noise": ("noise", lambda n, v: _noise(n, v)),
+    "dispersion": ("dispersion", lambda n, v: _choice(n, v, ("continuous", "band"))),
 }
 
 

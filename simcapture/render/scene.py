@@ -469,6 +469,21 @@ class RenderScene:
             self.params.update()
         self._eta = float(eta)
 
+    @property
+    def per_sample_dispersion(self) -> bool:
+        """Whether the integrator refracts each sample with its own wavelength (``lensfollow``; not ``path``)."""
+        return hasattr(self.integrator, "set_eta_table")
+
+    def set_eta_table(self, table: np.ndarray) -> None:
+        """Per-sample lens IOR for the next renders: ``table[k] = eta(λ(k / N))`` (see :mod:`.integrator`)."""
+        if self.plan.lens_mode != "mesh":
+            return
+        if not self.per_sample_dispersion:
+            raise ParameterError(f"integrator {self.plan.params.integrator!r} has one IOR per render: use "
+                                 f"set_eta per batch (the session does)")
+        self.integrator.set_eta_table(table)
+        self._eta = float(np.asarray(table)[len(table) // 2])
+
     def set_display(self, radiance_hw: np.ndarray) -> None:
         """Upload one band's display radiance ``(H, W)`` (W·sr⁻¹·m⁻²·nm⁻¹, row 0 = top of the image).
 
@@ -529,7 +544,15 @@ class RenderScene:
             pos = mi.Point2f((col + jitter.x) / W, (row + jitter.y) / H)
             ap = sampler.next_2d()
             ray, weight = sensor.sample_ray(0.0, sampler.next_1d(), pos, ap)
-            L, valid, _ = self.integrator.sample(self.scene, sampler, mi.RayDifferential3f(ray), None, mi.Bool(True))
+            if self.per_sample_dispersion:
+                # the wavelength coordinate, stratified over the spp samples of each pixel (contiguous lanes)
+                self.integrator.wavelength_u = (mi.Float(dr.arange(mi.UInt32, n) % int(spp)) + sampler.next_1d()) / spp
+            try:
+                L, valid, _ = self.integrator.sample(self.scene, sampler, mi.RayDifferential3f(ray), None,
+                                                     mi.Bool(True))
+            finally:
+                if self.per_sample_dispersion:
+                    self.integrator.wavelength_u = None
             val = (weight * L)[0]
             # Per-pixel mean in float64 on the host, not with an atomic scatter_reduce: the order of
             # atomic float adds depends on thread scheduling when one pixel's samples span several

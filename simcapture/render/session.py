@@ -9,11 +9,24 @@ Outline of one capture
    ``lin (H, W, 3)``; band radiance ``L_b = black_b + lin · P_b`` (W·sr⁻¹·m⁻²·nm⁻¹), for the kept
    bands only (:func:`simcapture.spectral.select_bands`, threshold 1e-3 of the strongest band in
    every camera channel, on the display white × camera QE).
-2. For each kept band: the lens IOR ``n(λ_b)`` (PMMA dispersion of :mod:`simcapture.optics.materials`,
-   relative to air) and ``L_b`` are written into the loaded scene (no reload; the ``lensfollow``
-   integrator's IOR is opaque, so only band 1 compiles); ``batches`` independent batches of
-   ``spp / batches`` samples trace the lit film pixels. Result: band-averaged film irradiance
+2. For each kept band: the lens IOR and ``L_b`` are written into the loaded scene (no reload; the
+   ``lensfollow`` integrator's IOR is opaque, so only band 1 compiles); ``batches`` independent batches
+   of ``spp / batches`` samples trace every film pixel. Result: band-averaged film irradiance
    ``E_b (H, W)`` W·m⁻²·nm⁻¹ and its Monte-Carlo standard error (spread of the batch means / √K).
+
+   **Estimator (dispersion=continuous, the default).** The band irradiance is
+   ``E_b(x) = (1/Δλ) ∫_b dλ ∫ T(x, ω; λ) L(y(x, ω; λ), λ) dω`` (T: the lens transport at λ, PMMA
+   dispersion of :mod:`simcapture.optics.materials` relative to air). Each sample draws its wavelength
+   from the density ``p(λ) = S(λ) / ∫_b S`` with ``S`` the display white's spectral radiance in the band
+   (:func:`simcapture.spectral.band_inverse_cdf`; stratified over the samples of a pixel) and refracts at
+   ``n(λ)``. With the texel radiance written as ``L(y, λ) = L_b(y) S(λ) / S̄_b`` the sample weight
+   ``L(y, λ) / (p(λ) Δλ)`` is ``L_b(y)``: the uploaded band texture. That is exact (unbiased) for every
+   grey texel and for the black level, and the camera QE is then photon-weighted by the same ``S``
+   (:func:`simcapture.camera.display_band_qe`), so grey texels are exact through the sensor too. A
+   saturated texel whose in-band spectrum differs in shape from the white's is weighted by the white's
+   shape inside its band: the error is the product of that shape difference and the in-band change of
+   ``T`` (second order; both vanish as the band narrows). ``dispersion=band``: ``n(λ_b)`` at the band
+   centre for every sample (the in-band dispersion is the bias this mode keeps; for comparison).
 3. Sensor (:func:`simcapture.camera.compute_raw`, EMVA 1288 stages, seeded): raw DN, RGGB, with the
    band QE photon-weighted by the display white (:func:`simcapture.camera.display_band_qe`; the plain
    band average for a scene of spectrally flat emitters).
@@ -49,6 +62,9 @@ import numpy as np
 
 from .params import CaptureParams, ParameterError, resolve_params
 from .scene import RenderScene, plan_scene
+
+#: Entries - 1 of a band's per-sample IOR table (u in [0, 1] -> eta(lambda(u)); PMMA changes by < 0.005 per band)
+_ETA_TABLE_SIZE = 64
 
 __all__ = ["CaptureSession", "ImageError", "mc_relative_error", "load_image", "PER_CAPTURE_OVERRIDES"]
 
@@ -141,7 +157,7 @@ class CaptureSession:
 
     def __init__(self, scene_file, defines: Mapping | None = None, *, method: str = "trace", progress: bool = False):
         from simcapture.camera import get_sensor
-        from simcapture.spectral import get_bands, select_bands
+        from simcapture.spectral import band_inverse_cdf, get_bands, select_bands
 
         t0 = time.perf_counter()
         if method not in ("trace", "fast"):
@@ -176,20 +192,52 @@ class CaptureSession:
         self.bands = self.selection.bands
         self.variant = self.scene.variant
         lens = self.plan.lens
-        self.eta = []
-        for lam in self.bands.center_nm:
-            if lens.kind == "refractive":
-                s0 = lens.surfaces[0]
-                self.eta.append(float(s0.material_after.n(lam) / s0.material_before.n(lam)))
-            else:
-                self.eta.append(1.0)
+        # the lens IOR per band: at its centre (``eta``, dispersion=band) and, for dispersion=continuous,
+        # at the band's inverse-CDF wavelengths of the display white (``eta_tables``, see _set_band_ior)
+        self.eta, self.eta_tables = [], []
+        for (lo, hi), lam in zip(self.bands.edges_nm, self.bands.center_nm):
+            lam_u = band_inverse_cdf(white, float(lo), float(hi), n=_ETA_TABLE_SIZE)
+            self.eta.append(self._relative_ior(lens, lam))
+            self.eta_tables.append(np.asarray(self._relative_ior(lens, lam_u), dtype=np.float64))
         # the GT's radiometric scale: the capture's flat-field level at the film centre (see
-        # RenderScene.flat_field_ratio); measured once per session with fixed seeds
+        # RenderScene.flat_field_ratio), with the lens IOR of the band that holds the focus wavelength;
+        # measured once per session with fixed seeds
         t1 = time.perf_counter()
+        ref_band = int(np.argmin(np.abs(self.bands.center_nm - p.focus_wavelength_nm)))
+        self._set_band_ior(ref_band, batch=0, batches=1, seed=0)
         self.gt_scale = self.scene.flat_field_ratio()
+        self.gt_scale["band_nm"] = float(self.bands.center_nm[ref_band])
         self.gt_scale["time_s"] = time.perf_counter() - t1
         self._fast = None
         self.load_time_s = time.perf_counter() - t0
+
+    @staticmethod
+    def _relative_ior(lens, lam_nm):
+        """Lens IOR relative to the medium before it at ``lam_nm`` (1 for an ideal lens or pinhole)."""
+        if lens.kind != "refractive":
+            return np.ones_like(np.asarray(lam_nm, dtype=np.float64)) if np.ndim(lam_nm) else 1.0
+        s0 = lens.surfaces[0]
+        n = s0.material_after.n(lam_nm) / s0.material_before.n(lam_nm)
+        return n if np.ndim(lam_nm) else float(n)
+
+    def _set_band_ior(self, b: int, *, batch: int, batches: int, seed: int) -> float:
+        """The lens IOR of band ``b`` for the next render; returns the IOR recorded for it.
+
+        ``dispersion=continuous`` with ``lensfollow``: every sample its own wavelength (the eta table).
+        With ``path`` (one IOR per render): batch ``j`` of ``K`` refracts at one wavelength drawn in the
+        stratum ``[j, j + 1) / K`` of the band's inverse CDF: unbiased over the seeds, and the batch spread
+        (the MC error estimate) then holds the in-band dispersion too. ``dispersion=band``: the centre IOR.
+        """
+        if self.params.dispersion == "band":
+            return self.eta[b]
+        table = self.eta_tables[b]
+        if self.scene.per_sample_dispersion:
+            self.scene.set_eta_table(table)
+            return self.eta[b]
+        u = (batch + np.random.default_rng(_seed(seed, b, batch, 3)).uniform()) / max(1, batches)
+        eta = float(np.interp(u * (len(table) - 1), np.arange(len(table)), table))
+        self.scene.set_eta(eta)
+        return eta
 
     # ------------------------------------------------------------------------------------------------
     def _display_linear(self, image) -> np.ndarray:
@@ -361,13 +409,13 @@ class CaptureSession:
         for b in range(B):
             tb = time.perf_counter()
             lam = float(self.bands.center_nm[b])
-            self.scene.set_eta(self.eta[b])
             if disp is not None:
                 self.scene.set_display(disp.black[b] + disp.lin @ disp.P[b])
             imgs = np.zeros((K, H, W), np.float32)
             for j in range(K):
                 if bar:
                     bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
+                self._set_band_ior(b, batch=j, batches=K, seed=p.seed)
                 imgs[j] = self.scene.render_pixels("camera", None, spp_b[j], _seed(p.seed, b, j, 1))
                 if bar:
                     bar.update(1)
