@@ -87,9 +87,9 @@ def trace_bands(sess, radiance: np.ndarray, spp: int, batches: int, seed: int) -
     out = np.zeros((K, B, H, W))
     t0 = time.perf_counter()
     for b in range(B):
-        sess.scene.set_eta(sess.eta[b])
         sess.scene.set_display(radiance[b])
         for j in range(K):
+            sess.set_band_ior(b, batch=j, batches=K, seed=seed)  # the session's dispersion mode
             out[j, b] = sess.scene.render_pixels("camera", None, per[j], (seed * 1000003 + b * 101 + j) & 0x7FFFFFFF)
     t = time.perf_counter() - t0
     w = np.asarray(per, float) / spp
@@ -103,7 +103,7 @@ def make_fast(sess, settings: FastSettings) -> tuple[FastRenderer, float]:
     t0 = time.perf_counter()
     fr = FastRenderer(sess.plan.lens, sensor_z_mm=sess.plan.sensor_z_mm, object_distance_mm=p.display_distance_mm,
                       film=FilmGrid(p.resolution[0], p.resolution[1], p.pixel_pitch_um),
-                      wavelengths_nm=sess.bands.center_nm, settings=settings,
+                      wavelengths_nm=sess.fast_wavelengths_nm(), settings=settings,
                       panel=sess.panel_geometry(), exit_aperture_mm=(sess.plan.aperture_z_mm, sess.plan.aperture_diameter_mm))
     return fr, time.perf_counter() - t0
 

@@ -165,3 +165,18 @@ def test_load_spectra_csv(tmp_path):
         load_spectra_csv(p)
     with pytest.raises(FileNotFoundError, match="missing.csv"):
         load_spectra_csv(tmp_path / "missing.csv")
+
+
+def test_band_inverse_cdf_samples_the_density():
+    """A linear density p(λ) ∝ λ - 400 on [400, 430] nm: CDF (λ-400)²/900, inverse λ = 400 + 30 √u (closed form)."""
+    from simcapture.spectral import band_inverse_cdf
+
+    wl = np.linspace(380.0, 450.0, 281)
+    lam = band_inverse_cdf((wl, np.clip(wl - 400.0, 0.0, None)), 400.0, 430.0, n=64)
+    u = np.linspace(0.0, 1.0, 65)
+    assert lam == pytest.approx(400.0 + 30.0 * np.sqrt(u), abs=0.02)
+    # a density that vanishes on the band: uniform
+    flat = band_inverse_cdf((wl, np.zeros_like(wl)), 400.0, 430.0, n=4)
+    assert flat == pytest.approx([400.0, 407.5, 415.0, 422.5, 430.0])
+    with pytest.raises(ValueError, match="upper edge"):
+        band_inverse_cdf((wl, wl), 430.0, 400.0)

@@ -251,7 +251,11 @@ class FastRenderer:
     film
         The film grid (same as the renderer's band images).
     wavelengths_nm
-        (B,) one wavelength per band: the wavelength the traced path uses for the lens IOR.
+        (B,) one wavelength per band (the lens IOR of ``dispersion=band``), or (B, S): ``S``
+        equal-probability wavelengths per band (the stratum centres of the band's inverse CDF,
+        :func:`simcapture.spectral.band_inverse_cdf`), whose PSFs are traced with ``rays_per_psf / S``
+        rays each and mixed into the band's PSF (:meth:`~simcapture.psf.maps.PSFMap.merge_wavelengths`):
+        the in-band dispersion the traced path's per-sample wavelengths integrate.
     settings
         :class:`FastSettings`.
     panel
@@ -296,7 +300,12 @@ class FastRenderer:
             self._chief_tracer = numpy_trace
         self.sensor_z_mm = float(sensor_z_mm)
         self.object_distance_mm = float(object_distance_mm)
-        self.wavelengths_nm = np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64))
+        wl = np.asarray(wavelengths_nm, dtype=np.float64)
+        if wl.ndim > 2 or wl.size == 0 or not np.all(np.isfinite(wl)):
+            raise ValueError(f"wavelengths_nm: expected (B,) or (B, S) finite wavelengths, got shape {wl.shape}")
+        #: (B, S) the traced wavelengths per band; ``wavelengths_nm`` (B,) their means
+        self.sub_wavelengths_nm = wl.reshape(-1, 1) if wl.ndim < 2 else wl
+        self.wavelengths_nm = self.sub_wavelengths_nm.mean(axis=1)
         self._tracer = tracer
         mid = float(self.wavelengths_nm[self.wavelengths_nm.size // 2])
         kw = self._kw()
@@ -348,8 +357,10 @@ class FastRenderer:
         def trace_map(r_max_mm):
             radii = np.linspace(0.0, r_max_mm, s.n_rings)
             heights = self._pilot.display_height_mm(0, radii[1:])
-            return compute_psf_map(self.lens, field_heights_mm=heights, wavelengths_nm=lam,
-                                   rays_per_psf=s.rays_per_psf, **self._kw())
+            sub = self.sub_wavelengths_nm.shape[1]
+            m = compute_psf_map(self.lens, field_heights_mm=heights, wavelengths_nm=self.sub_wavelengths_nm.ravel(),
+                                rays_per_psf=max(16, s.rays_per_psf // sub), **self._kw())
+            return m.merge_wavelengths(sub)
 
         def support(m):
             half = int(m.support_half_px(pixel_pitch_um=film.pixel_pitch_um, energy=s.support_energy).max())

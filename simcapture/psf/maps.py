@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -164,6 +164,44 @@ class PSFMap:
             raise IndexError(f"band {band} out of range 0..{self.n_bands - 1}")
         if fld is not None and not 0 <= fld < self.n_fields:
             raise IndexError(f"field {fld} out of range 0..{self.n_fields - 1}")
+
+    def merge_wavelengths(self, per_band: int) -> "PSFMap":
+        """One band from each run of ``per_band`` consecutive wavelengths (equal-probability sub-samples).
+
+        The fast path traces a band at the stratum centres of its inverse-CDF wavelengths
+        (:func:`simcapture.spectral.band_inverse_cdf`), each stratum holding the same share of the band's
+        sampling density: the band PSF is their mixture. Its reference point is the mean of the
+        sub-wavelengths' (ray offsets are moved onto it, so lateral colour inside the band is kept), its
+        throughput the mean ``P``, and each ray's weight is scaled by its sub-wavelength's share of that
+        throughput (weights of a band still sum to 1).
+        """
+        S = int(per_band)
+        if S < 1 or self.n_bands % S:
+            raise PSFMapError(f"merge_wavelengths: {self.n_bands} wavelengths are not a whole number of bands of {S}")
+        if S == 1:
+            return self
+        B, F, N = self.n_bands // S, self.n_fields, self.radial_mm.shape[-1]
+
+        def grp(a):
+            return np.asarray(a).reshape((B, S) + np.shape(a)[1:])
+
+        img = grp(self.image_heights_mm)                              # (B, S, F)
+        ref = img.mean(axis=1)                                          # (B, F)
+        P = grp(self.throughput_sr)                                     # (B, S, F)
+        Pm = P.mean(axis=1)
+        share = np.divide(P, S * Pm[:, None], out=np.full_like(P, 1.0 / S), where=Pm[:, None] > 0)
+        radial = (grp(self.radial_mm) + (img - ref[:, None])[..., None]).astype(np.float32)
+        weight = (grp(self.weight) * share[..., None]).astype(np.float32)
+
+        def move(a):  # (B, S, F, N) -> (B, F, S N)
+            return np.moveaxis(a, 1, 2).reshape(B, F, S * N)
+
+        return replace(self, wavelengths_nm=grp(self.wavelengths_nm).mean(axis=1), image_heights_mm=ref,
+                       axial_magnification=grp(self.axial_magnification).mean(axis=1), throughput_sr=Pm,
+                       radial_mm=move(radial), tangential_mm=move(grp(self.tangential_mm)), weight=move(weight),
+                       n_traced=grp(self.n_traced).sum(axis=1), n_alive=grp(self.n_alive).sum(axis=1),
+                       n_tir=grp(self.n_tir).sum(axis=1), n_clipped=grp(self.n_clipped).sum(axis=1),
+                       info={**self.info, "sub_wavelengths_nm": grp(self.wavelengths_nm).tolist()})
 
     # ---- distortion and radiometry -------------------------------------------------------------
     def _q_spline(self, band: int) -> CubicSpline:

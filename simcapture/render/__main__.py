@@ -60,8 +60,9 @@ def main(argv=None) -> int:
     except (ParameterError, ImageFileError, io.OutputError, FileNotFoundError, ValueError) as exc:
         print(f"simcapture.render: error: {exc}", file=sys.stderr)
         return 2
-    err = rec.get("mc_rel_error")
-    err_s = f", MC rel. error {100 * err:.1f} %" if err is not None else ""
+    err, tot = rec.get("mc_rel_error"), rec.get("total_rel_error")
+    err_s = (f", total rel. error {100 * tot:.1f} %" if tot is not None else "") + \
+        (f" (MC {100 * err:.1f} %; biases in capture.json error_budget)" if err is not None else "")
     names = ", ".join(sorted(rec["files"]))
     print(f"wrote {names} to {rec['out_dir']}/ ({rec['times_s']['total']:.1f} s, {rec['spp']} spp, "
           f"{len(rec['bands']['per_band'])} bands, variant {rec['variant']}{err_s})")

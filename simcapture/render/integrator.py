@@ -109,7 +109,8 @@ def _make_class():
             self.eta = self._opaque(self._eta_value)
             self._eta_table_host = t
             if dr.is_jit_v(mi.Float):
-                self._eta_table = dr.opaque(mi.Float, mi.Float(t.astype(np.float32)))
+                self._eta_table = mi.Float(t.astype(np.float32))
+                dr.make_opaque(self._eta_table)
             else:
                 self._eta_table = t
 

@@ -65,6 +65,8 @@ from .scene import RenderScene, plan_scene
 
 #: Entries - 1 of a band's per-sample IOR table (u in [0, 1] -> eta(lambda(u)); PMMA changes by < 0.005 per band)
 _ETA_TABLE_SIZE = 64
+#: Sub-wavelengths per band of the fast path's PSFs (dispersion=continuous): equal-probability strata
+_FAST_SUB_WAVELENGTHS = 4
 
 __all__ = ["CaptureSession", "ImageError", "mc_relative_error", "load_image", "PER_CAPTURE_OVERRIDES"]
 
@@ -114,6 +116,27 @@ def mc_relative_error(batches: np.ndarray, mask: np.ndarray | None = None) -> fl
     m = np.ones(mean.shape, bool) if mask is None else mask
     denom = mean[m].mean()
     return float(np.sqrt(se2[m].mean()) / denom) if denom > 0 else float("nan")
+
+
+def _footprint_means(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Exact means of a piecewise-constant image (texels covering the unit square) over a ``shape`` grid of
+    equal cells: bilinear interpolation of its integral image, which is exact for texels (bilinear per cell)."""
+    h, w = img.shape
+    S = np.zeros((h + 1, w + 1))
+    S[1:, 1:] = np.cumsum(np.cumsum(np.asarray(img, dtype=np.float64), axis=0), axis=1)
+    ys, xs = np.linspace(0.0, h, shape[0] + 1), np.linspace(0.0, w, shape[1] + 1)
+
+    def interp_rows(y):  # S at fractional row y, every integer column
+        i = np.minimum(np.floor(y).astype(int), h - 1)
+        f = (y - i)[:, None]
+        return S[i] * (1 - f) + S[i + 1] * f
+
+    Sy = interp_rows(ys)                                      # (shape0 + 1, w + 1)
+    j = np.minimum(np.floor(xs).astype(int), w - 1)
+    g = xs - j
+    Sxy = Sy[:, j] * (1 - g) + Sy[:, j + 1] * g               # (shape0 + 1, shape1 + 1)
+    area = np.diff(ys)[:, None] * np.diff(xs)[None, :]
+    return (Sxy[1:, 1:] - Sxy[:-1, 1:] - Sxy[1:, :-1] + Sxy[:-1, :-1]) / area
 
 
 def _versions() -> dict:
@@ -193,10 +216,11 @@ class CaptureSession:
         self.variant = self.scene.variant
         lens = self.plan.lens
         # the lens IOR per band: at its centre (``eta``, dispersion=band) and, for dispersion=continuous,
-        # at the band's inverse-CDF wavelengths of the display white (``eta_tables``, see _set_band_ior)
-        self.eta, self.eta_tables = [], []
+        # at the band's inverse-CDF wavelengths of the display white (``eta_tables``, see set_band_ior)
+        self.eta, self.eta_tables, self.lambda_tables = [], [], []
         for (lo, hi), lam in zip(self.bands.edges_nm, self.bands.center_nm):
             lam_u = band_inverse_cdf(white, float(lo), float(hi), n=_ETA_TABLE_SIZE)
+            self.lambda_tables.append(lam_u)
             self.eta.append(self._relative_ior(lens, lam))
             self.eta_tables.append(np.asarray(self._relative_ior(lens, lam_u), dtype=np.float64))
         # the GT's radiometric scale: the capture's flat-field level at the film centre (see
@@ -204,7 +228,7 @@ class CaptureSession:
         # measured once per session with fixed seeds
         t1 = time.perf_counter()
         ref_band = int(np.argmin(np.abs(self.bands.center_nm - p.focus_wavelength_nm)))
-        self._set_band_ior(ref_band, batch=0, batches=1, seed=0)
+        self.set_band_ior(ref_band, batch=0, batches=1, seed=0)
         self.gt_scale = self.scene.flat_field_ratio()
         self.gt_scale["band_nm"] = float(self.bands.center_nm[ref_band])
         self.gt_scale["time_s"] = time.perf_counter() - t1
@@ -220,7 +244,7 @@ class CaptureSession:
         n = s0.material_after.n(lam_nm) / s0.material_before.n(lam_nm)
         return n if np.ndim(lam_nm) else float(n)
 
-    def _set_band_ior(self, b: int, *, batch: int, batches: int, seed: int) -> float:
+    def set_band_ior(self, b: int, *, batch: int, batches: int, seed: int) -> float:
         """The lens IOR of band ``b`` for the next render; returns the IOR recorded for it.
 
         ``dispersion=continuous`` with ``lensfollow``: every sample its own wavelength (the eta table).
@@ -229,6 +253,7 @@ class CaptureSession:
         (the MC error estimate) then holds the in-band dispersion too. ``dispersion=band``: the centre IOR.
         """
         if self.params.dispersion == "band":
+            self.scene.set_eta(self.eta[b])
             return self.eta[b]
         table = self.eta_tables[b]
         if self.scene.per_sample_dispersion:
@@ -255,6 +280,14 @@ class CaptureSession:
 
         return primaries_band_radiance(self.bands, self.lcd), black_band_radiance(self.bands, self.lcd)
 
+    def fast_wavelengths_nm(self) -> np.ndarray:
+        """Wavelengths the fast path traces: (B,) band centres for ``dispersion=band``, else (B, S) the
+        centres of ``S`` equal-probability strata of each band's sampling density (the traced path's)."""
+        if self.params.dispersion == "band":
+            return np.asarray(self.bands.center_nm, dtype=np.float64)
+        u = (np.arange(_FAST_SUB_WAVELENGTHS) + 0.5) / _FAST_SUB_WAVELENGTHS * _ETA_TABLE_SIZE
+        return np.stack([np.interp(u, np.arange(_ETA_TABLE_SIZE + 1), t) for t in self.lambda_tables])
+
     def panel_geometry(self):
         """The displayed image's rectangle and pose for the fast path (the traced scene's pose)."""
         from simcapture.psf.fast import PanelGeometry
@@ -277,7 +310,7 @@ class CaptureSession:
             self._fast = FastRenderer(self.plan.lens, sensor_z_mm=self.plan.sensor_z_mm,
                                       object_distance_mm=p.display_distance_mm,
                                       film=FilmGrid(p.resolution[0], p.resolution[1], p.pixel_pitch_um),
-                                      wavelengths_nm=self.bands.center_nm,
+                                      wavelengths_nm=self.fast_wavelengths_nm(),
                                       settings=FastSettings(max_interfaces=max(1, p.max_depth - 1)),
                                       exit_aperture_mm=(self.plan.aperture_z_mm, self.plan.aperture_diameter_mm))
         return self._fast
@@ -312,9 +345,9 @@ class CaptureSession:
             dr.kernel_history()
         try:
             if self.method == "fast":
-                E, per_band, rel_total = self._bands_fast(disp, p, bar, K)
+                E, per_band, rel_total, biases = self._bands_fast(disp, p, bar, K)
             else:
-                E, per_band, rel_total = self._bands_trace(disp, p, bar, K)
+                E, per_band, rel_total, biases = self._bands_trace(disp, p, bar, K)
             tg = time.perf_counter()
             E_gt = self._ground_truth(disp, p, bar)
             gt_time = time.perf_counter() - tg
@@ -328,11 +361,13 @@ class CaptureSession:
         sens, switches, qe, qe_display = self._sensor_stage(E, cfg, p)
         rgb, isp_info, gt_rgb = self._isp_stage(sens, E_gt, cfg, qe, qe_display)
         files, scale = self._write_files(out, sens, rgb, gt_rgb, E if save_bands else None)
+        budget = self._error_budget(p, rel_total, biases, gt_rgb, image)
         total_time = time.perf_counter() - t_start
         record = self._record(
             p, image, K, cfg, sens, switches, isp_info, per_band, rel_total, scale, out, files,
             {"session_load": self.load_time_s, "render": render_time,
              "gt": gt_time, "total": total_time})
+        record.update(error_budget=budget, total_rel_error=budget["total_rel_error"])
         io.write_json(out / "capture.json", record)
         return record
 
@@ -388,7 +423,18 @@ class CaptureSession:
         per_band = [{"center_nm": float(c), "time_s": (time.perf_counter() - t0) / B} for c in self.bands.center_nm]
         if bar:
             bar.update(B * K)
-        return E, per_band, float("nan")
+        fr = self._fast
+        extra = {
+            "fast_psf_support": {"rel": float(max(0.0, 1.0 - fr.info["captured_energy_min"])),
+                                 "method": "PSF energy beyond the kernel support (worst field and band): light "
+                                           "the fast path drops that the trace keeps"},
+            "fast_eigen_psf_truncation": {"rel": float(max(fr.info["rank_residuals"] or [0.0])),
+                                          "method": "relative Frobenius residual of the eigen-PSF truncation "
+                                                    "(worst band): a kernel-space bound"},
+            "fast_negative_energy": {"rel": float(info["negative_energy_fraction"]),
+                                     "method": "energy of the negative values set to 0"},
+        }
+        return E, per_band, float("nan"), extra
 
     def _bands_trace(self, disp: "_Display | None", p: CaptureParams, bar, K: int):
         """Band film irradiance ``E (B, H, W)`` traced by Mitsuba in ``K`` independent batches per band.
@@ -405,6 +451,8 @@ class CaptureSession:
         # float32 band images: a 6000x4000 capture with 10 bands holds ~1 GB here, not 2
         E = np.zeros((B, H, W), np.float32)
         total_batches = np.zeros((K, H, W), np.float32)
+        control = np.zeros((2, H, W)) if (p.dispersion == "band" and self.scene.per_sample_dispersion
+                                          and self.plan.lens_mode == "mesh") else None
         per_band = []
         for b in range(B):
             tb = time.perf_counter()
@@ -415,12 +463,19 @@ class CaptureSession:
             for j in range(K):
                 if bar:
                     bar.set_description(f"band {b + 1}/{B} {lam:.0f} nm, {p.spp} spp")
-                self._set_band_ior(b, batch=j, batches=K, seed=p.seed)
+                self.set_band_ior(b, batch=j, batches=K, seed=p.seed)
                 imgs[j] = self.scene.render_pixels("camera", None, spp_b[j], _seed(p.seed, b, j, 1))
                 if bar:
                     bar.update(1)
             E[b] = np.tensordot(np.asarray(spp_b, float), imgs, axes=1) / p.spp
             total_batches += imgs * self.bands.width_nm[b]
+            if control is not None:
+                # dispersion=band's own bias: batch 0 again with per-sample wavelengths and the same
+                # random numbers (common random numbers: the difference is the dispersion, little noise)
+                self.scene.set_eta_table(self.eta_tables[b])
+                control[0] += imgs[0] * self.bands.width_nm[b]
+                control[1] += self.scene.render_pixels("camera", None, spp_b[0], _seed(p.seed, b, 0, 1)) \
+                    * self.bands.width_nm[b]
             hits = None
             if jit:
                 hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
@@ -433,7 +488,15 @@ class CaptureSession:
                              if K > 1 else None, "jit": hits})
         m = total_batches.mean(axis=0) > 0
         rel_total = mc_relative_error(total_batches, m) if K > 1 else float("nan")
-        return E, per_band, rel_total
+        extra = {}
+        if control is not None:
+            ref = control[1][m].mean() if m.any() else 0.0
+            extra["band_discretisation"] = {
+                "rel": float(np.sqrt(np.mean((control[0] - control[1])[m] ** 2)) / ref) if ref > 0 else 0.0,
+                "method": f"dispersion=band against per-sample wavelengths, batch 0 ({spp_b[0]} spp) re-rendered "
+                          f"with the same random numbers; RMS over lit pixels of the band-width-weighted "
+                          f"difference / mean (includes the difference's own noise: an upper bound)"}
+        return E, per_band, rel_total, extra
 
     def _ground_truth(self, disp: "_Display | None", p: CaptureParams, bar) -> np.ndarray:
         """Band film irradiance of the ideal lens, ``E_gt (B, H, W)``, from four linear renders."""
@@ -485,6 +548,62 @@ class CaptureSession:
         if isp_info["colour_matrix"] is not None:
             gt_rgb = apply_colour_matrix(gt_rgb, np.asarray(isp_info["colour_matrix"]))
         return rgb, isp_info, gt_rgb.astype(np.float32)
+
+    def _error_budget(self, p: CaptureParams, rel_mc: float, biases: dict, gt_rgb: np.ndarray, image) -> dict:
+        """Every known error of the capture, each estimated, and their total (root sum of squares).
+
+        Entries are relative to the mean signal (RMS over pixels). ``culling``: 0, nothing is culled (every
+        pixel traced, the whole panel uploaded). ``band_discretisation``: 0 with per-sample wavelengths; for
+        ``dispersion=band`` measured (a re-rendered batch). ``texture_resampling``: the displayed image at the
+        texture grid against the panel's native grid, both averaged over film-pixel footprints (0 at
+        ``texture=native``). ``gt_fit_residual``: the GT remap's RMS misfit of the image-point mapping, as a
+        displacement times the GT's mean relative gradient. ``mc_noise``: the batch estimate (trace).
+        """
+        entries = {"mc_noise": {"rel": float(rel_mc) if np.isfinite(rel_mc) else None,
+                                "method": "standard error of the mean of the independent batches (trace); "
+                                          "the fast path has no per-capture noise estimate"}}
+        entries["culling"] = {"rel": 0.0, "method": "nothing culled: every film pixel is traced and the whole panel "
+                                                    "uploaded (the exit-aperture disc is conservative, tested)"}
+        entries["band_discretisation"] = biases.pop("band_discretisation", None) or {
+            "rel": 0.0, "method": f"dispersion={p.dispersion}: every sample refracts at its own wavelength"
+            if p.dispersion == "continuous" else "no refractive lens: no dispersion"}
+        entries["texture_resampling"] = self._texture_bias(image)
+        pitch_px = float(self.plan.gt.get("fit_rms_error_um", 0.0)) / p.pixel_pitch_um
+        lum = gt_rgb.mean(axis=-1) if gt_rgb.ndim == 3 else gt_rgb
+        gy, gx = np.gradient(lum.astype(np.float64))
+        mean = float(lum.mean())
+        entries["gt_fit_residual"] = {
+            "rel": float(pitch_px * np.mean(np.hypot(gx, gy)) / mean) if mean > 0 else 0.0,
+            "px": pitch_px, "px_native": float(self.plan.gt.get("fit_rms_error_um", 0.0)) / 5.97,
+            "method": "RMS misfit of the GT remap to the image-point mapping (plan.gt) x the GT's mean |gradient| "
+                      "/ mean (first order in the displacement)"}
+        entries.update(biases)
+        rels = [e["rel"] for e in entries.values() if isinstance(e.get("rel"), (int, float))]
+        total = float(np.sqrt(np.sum(np.square(rels)))) if rels else None
+        return {"entries": entries, "total_rel_error": total,
+                "method": "root sum of squares of the entries (independent errors), relative to the mean signal"}
+
+    def _texture_bias(self, image) -> dict:
+        """Relative RMS change of the film-pixel-footprint averages when the image is shown on the texture
+        grid instead of the panel's own pixels (0 when the texture is the panel grid)."""
+        native = self.lcd.replace(texture_resolution_px=None)
+        if not self.scene.has_display or tuple(native.grid_px) == tuple(self.lcd.grid_px):
+            return {"rel": 0.0, "method": "texture = the panel's native grid"}
+        from simcapture.display import linear_rgb, load_display_image
+
+        img = load_image(image if image is not None else self.params.image)
+        a = linear_rgb(load_display_image(img, self.lcd), self.lcd).mean(axis=-1)
+        b = linear_rgb(load_display_image(img, native), native).mean(axis=-1)
+        m = max(float(self.plan.display["magnification"]), 1e-9)
+        foot_mm = self.params.pixel_pitch_um * 1e-3 / m
+        w_mm, h_mm = self.lcd.shown_size_mm
+        shape = (max(1, int(round(h_mm / foot_mm))), max(1, int(round(w_mm / foot_mm))))
+        fa, fb = _footprint_means(a, shape), _footprint_means(b, shape)
+        mean = float(fb.mean())
+        return {"rel": float(np.sqrt(np.mean((fa - fb) ** 2)) / mean) if mean > 0 else 0.0,
+                "texture_px": list(self.lcd.grid_px), "panel_px": list(native.grid_px),
+                "method": "displayed image on the texture grid vs the panel grid, both averaged exactly over film-pixel "
+                          "footprints on the panel (before the lens blur: an upper bound)"}
 
     def _write_files(self, out: Path, sens, rgb, gt_rgb, E: np.ndarray | None):
         """The data files (atomic; ``bands.exr`` when ``E`` is given); returns ``(files, preview_scale)``."""
