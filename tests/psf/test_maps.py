@@ -102,3 +102,28 @@ def test_ideal_lens_conserves_object_side_power():
     assert m.irradiance_per_radiance_sr(0, 0.0) == pytest.approx(math.pi * sin2_obj / mag**2, rel=1e-3)
     # the chief-ray reference: distortion-free, exact magnification
     assert m.image_heights_mm[0, 1] == pytest.approx(300.0 * s / D, rel=1e-9)
+
+
+def test_merge_wavelengths_is_the_mixture_of_the_sub_wavelength_psfs():
+    """A band from four equal-probability sub-wavelengths of the folded 3 mm lens (numpy tracer): weights sum to
+    1, throughput and reference point are the means, and the mixture's centroid on the film is the
+    throughput-weighted mean of the sub-PSFs' centroids (lateral colour inside the band is kept)."""
+    from simcapture.optics.presets import get_lens
+
+    lens = get_lens("peng2019_3mm_folded")
+    lam = np.array([431.0, 438.0, 446.0, 455.0])
+    m = compute_psf_map(lens, sensor_z_mm=46.23, object_distance_mm=D, field_heights_mm=[150.0, 300.0],
+                        wavelengths_nm=lam, rays_per_psf=1024)
+    g = m.merge_wavelengths(4)
+    assert g.n_bands == 1 and g.radial_mm.shape[-1] == 4 * m.radial_mm.shape[-1]
+    assert g.weight.sum(axis=-1) == pytest.approx(np.ones((1, m.n_fields)), abs=1e-5)
+    assert g.throughput_sr[0] == pytest.approx(m.throughput_sr.mean(axis=0))
+    assert g.image_heights_mm[0] == pytest.approx(m.image_heights_mm.mean(axis=0))
+    for f in range(1, m.n_fields):
+        cen = (m.weight[:, f] * m.radial_mm[:, f]).sum(axis=-1) + m.image_heights_mm[:, f]   # film radius
+        want = (m.throughput_sr[:, f] * cen).sum() / m.throughput_sr[:, f].sum()
+        got = (g.weight[0, f] * g.radial_mm[0, f]).sum() + g.image_heights_mm[0, f]
+        assert got == pytest.approx(want, abs=1e-6)
+    assert np.ptp(m.image_heights_mm[:, -1]) > 1e-3   # the sub-wavelengths really differ (lateral colour, mm)
+    with pytest.raises(PSFMapError, match="whole number"):
+        m.merge_wavelengths(3)
