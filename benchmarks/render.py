@@ -9,7 +9,9 @@ Run: ``python benchmarks/render.py [--quick]`` (writes ``benchmarks/results/rend
    ``lensfollow`` integrator through :meth:`RenderScene.render_pixels` (what the capture uses).
 2. **Time per band** of a capture (band 1 includes the kernel compile, later bands reuse it).
 3. **Time and MC error vs spp** (4 independent batches), with log-log slopes (expected ~1 and -0.5).
-4. **Peak memory** (max RSS of a fresh process) of a one-band render at 1024x683 and 6000x4000
+4. **Continuous vs band dispersion**: time per sample of per-sample wavelengths against one IOR per band
+   (same scene, same band, renders in alternation).
+5. **Peak memory** (max RSS of a fresh process) of a one-band render at 1024x683 and 6000x4000
    (samples in chunks of 2^22 lanes: memory is bounded by the chunk, not the film).
 """
 
@@ -119,10 +121,37 @@ def band_times(res="600x400", spp=16):
     sess = CaptureSession("scenes/lcd.xml", {"resolution": res, "spp": str(spp), "gt_spp": "16"})
     load = time.perf_counter() - t0
     rec = sess.capture(None, Path("/tmp/simcapture-bench") / "bands", seed=0)
-    return {"resolution": res, "spp": spp, "session_load_s": load, "lit_fraction": rec["lit_fraction"],
+    return {"resolution": res, "spp": spp, "session_load_s": load, "total_rel_error": rec["total_rel_error"],
             "per_band": [{k: b[k] for k in ("center_nm", "eta", "time_s", "mc_rel_error", "jit")}
                          for b in rec["bands"]["per_band"]], "times_s": rec["times_s"],
             "mc_rel_error": rec["mc_rel_error"]}
+
+
+def dispersion_cost(res="256x171", spp=32, repeats=3):
+    """Time per sample of ``dispersion=continuous`` (per-sample wavelengths) against ``band`` (one IOR per band):
+    the two sessions render the same band in alternation (compile excluded), ``repeats`` rounds; the ratio of
+    the medians, and each mode's MC error at the same spp."""
+    from simcapture.render.session import CaptureSession
+
+    sess = {m: CaptureSession("scenes/lcd.xml", {"resolution": res, "bands": "430:460:1", "gt_spp": "1",
+                                                 "dispersion": m}) for m in ("continuous", "band")}
+    times = {m: [] for m in sess}
+    for m, s in sess.items():  # compile
+        tex_w, tex_h = s.plan.display["texture_px"]
+        s.scene.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
+        s.set_band_ior(0, batch=0, batches=1, seed=0)
+        s.scene.render_pixels("camera", None, 2, 0)
+    for r in range(repeats):
+        for m, s in sess.items():
+            s.set_band_ior(0, batch=0, batches=1, seed=0)
+            t = time.perf_counter()
+            s.scene.render_pixels("camera", None, spp, 1 + r)
+            times[m].append(time.perf_counter() - t)
+    n = int(np.prod(sess["band"].params.resolution)) * spp
+    med = {m: float(np.median(v)) for m, v in times.items()}
+    return {"resolution": res, "spp": spp, "repeats": repeats, "samples": n,
+            "ns_per_sample": {m: 1e9 * v / n for m, v in med.items()},
+            "continuous_over_band": med["continuous"] / med["band"], "times_s": times}
 
 
 def memory(res, spp):
@@ -136,7 +165,7 @@ def memory(res, spp):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
-    ap.add_argument("--parts", default="sensor,bands,spp,memory",
+    ap.add_argument("--parts", default="sensor,bands,spp,memory,dispersion",
                     help="comma-separated parts to run; results merge into an existing render.json")
     args = ap.parse_args(argv)
     parts = set(args.parts.split(","))
@@ -147,7 +176,7 @@ def main(argv=None):
     variant = register_plugins()
     t0 = time.perf_counter()
     out = ROOT / "benchmarks" / "results" / "render.json"
-    res = io.read_json(out) if out.is_file() and parts != {"sensor", "bands", "spp", "memory"} else {}
+    res = io.read_json(out) if out.is_file() and parts != {"sensor", "bands", "spp", "memory", "dispersion"} else {}
     res.update({"variant": variant, "versions": _versions(), "machine": {"cpus": __import__("os").cpu_count(),
                                                                           "load_avg_at_start": __import__("os").getloadavg()}})
     if "sensor" in parts:
@@ -161,6 +190,10 @@ def main(argv=None):
     if "spp" in parts:
         res["spp"] = spp_sweep("96x64" if args.quick else "256x171", (4, 16, 64) if args.quick else (4, 16, 64, 256))
         print("spp", json.dumps(res["spp"], indent=1), flush=True)
+    if "dispersion" in parts:
+        res["dispersion"] = dispersion_cost("96x64" if args.quick else "256x171", 8 if args.quick else 32)
+        print("dispersion", json.dumps({k: res["dispersion"][k] for k in ("ns_per_sample", "continuous_over_band")}),
+              flush=True)
     if "memory" in parts:
         res["memory"] = [memory("1024x683", 4), memory("600x400" if args.quick else "6000x4000", 1)]
         print("memory", res["memory"], flush=True)
