@@ -263,7 +263,7 @@ def _fast(session, settings):
     fr = FastRenderer(session.plan.lens, sensor_z_mm=session.plan.sensor_z_mm,
                       object_distance_mm=p.display_distance_mm,
                       film=FilmGrid(p.resolution[0], p.resolution[1], p.pixel_pitch_um),
-                      wavelengths_nm=session.bands.center_nm, settings=settings)
+                      wavelengths_nm=session.fast_wavelengths_nm(), settings=settings)
     P, black = session._band_radiance()
     Lb = np.stack([np.full((20, 30), black[b] + P[b].sum()) for b in range(len(session.bands))])  # white
     w_mm, h_mm = session.lcd.shown_size_mm
