@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 __all__ = ["PLUGIN_NAME", "register", "integrator_class"]
 
@@ -100,8 +101,6 @@ def _make_class():
             A sample with wavelength coordinate ``u`` refracts with the linear interpolation of the table
             at ``u N``. The table's size is part of the compiled kernel; its values are opaque.
             """
-            import numpy as np
-
             t = np.asarray(table, dtype=np.float64).ravel()
             if t.size < 2 or not np.all(np.isfinite(t)) or t.min() <= 0:
                 raise ValueError(f"lensfollow: eta table needs >= 2 positive finite values, got {t[:4]}...")
@@ -128,8 +127,6 @@ def _make_class():
                 a = dr.gather(mi.Float, self._eta_table, i, active)
                 b = dr.gather(mi.Float, self._eta_table, i + 1, active)
                 return dr.fma(f, b - a, a)
-            import numpy as np
-
             return float(np.interp(float(x), np.arange(n + 1), self._eta_table_host))
 
         def eta_value(self) -> float:
