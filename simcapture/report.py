@@ -270,9 +270,9 @@ def plot_error_vs_time(res: dict, path) -> Path:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("wall time per image (s)")
-    ax.set_ylabel("relative RMSE vs reference trace (%), noise-corrected")
+    ax.set_ylabel("total relative error vs reference trace (%), noise-corrected")
     ax.set_title(f"{res['lens']}, {res['resolution'][0]}x{res['resolution'][1]} px, {len(res['bands_nm'])} bands; "
-                 f"reference {res['ref_spp']} spp", fontsize=9)
+                 f"reference {res['ref_spp']} spp, no culling, continuous dispersion", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
