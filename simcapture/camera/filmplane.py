@@ -38,7 +38,10 @@ Lens modes
     object side (energy conservation of a lossless, aplanatic lens: E = L·Ω_object/m²), which gives
     E = π L / (4 N²) cos⁴θ with N = s / D for a focused film. An optional radial remap of the film
     point (``distortion_g0`` .. ``distortion_k3``) gives the ideal lens another lens' chief-ray
-    mapping (used for pixel-aligned ground truth).
+    mapping (used for pixel-aligned ground truth). By design the remap carries no area Jacobian: the
+    film point p collects the plain ideal lens' irradiance at g(|p|) p, i.e. the GT shows the scene's
+    radiance where the capture puts it, not the brightness change the real lens' distortion adds
+    (that belongs to the capture; tested).
 ``pinhole``
     A circular hole of diameter ``aperture_diameter`` at ``aperture_z``: rays go straight on.
 

@@ -193,6 +193,23 @@ def test_ideal_lens_distortion_remap_moves_the_image_radially(mono):
     assert cy == pytest.approx(H / 2 - r * u[1] / pitch_mm, abs=0.15)
 
 
+def test_ideal_lens_distortion_remap_has_no_area_jacobian(mono):
+    """A design choice (the GT is the scene's radiance, pixel-aligned with the capture): the remapped film point
+    p collects the plain ideal lens' irradiance at g p, not that irradiance divided by the remap's area
+    magnification. With g = g0 = 1.2 every pixel of the remapped film equals the pixel of a plain film of
+    1.2x the pitch (same footprint on the display), the same random numbers: a Jacobian would give 1/1.44."""
+    mi = mono
+    f, o = 50.0, 1000.0
+    s = 1 / (1 / f - 1 / o)
+    common = {"lens_mode": "ideal", "sensor_z": s, "aperture_diameter": 10.0, "focal_length": f}
+    remapped = make_scene(mi, {**common, "pixel_pitch_um": 1000.0, "distortion_g0": 1.2}, big_emitter(mi),
+                          width=41, height=3, spp=64)
+    plain = make_scene(mi, {**common, "pixel_pitch_um": 1200.0}, big_emitter(mi), width=41, height=3, spp=64)
+    a, b = render_np(mi, remapped, seed=3)[1], render_np(mi, plain, seed=3)[1]
+    assert a / b == pytest.approx(np.ones_like(a), abs=1e-4)
+    assert b[0] / b[20] < 0.8  # the film edge is dimmer (cos^4): the comparison is not of constants
+
+
 def test_ideal_lens_defocus_blur_diameter(mono):
     """Film behind focus by ds: blur disc diameter D * ds / s_focus (the aperture sample is live)."""
     mi = mono
