@@ -67,19 +67,16 @@ def test_colour_matrix_maps_primaries_to_their_srgb():
     X = integrate_against_cmfs((s.wavelength_nm, s.primaries), (0, 1, 2))
     x0 = integrate_against_cmfs((s.wavelength_nm, s.black), (0, 1, 2))[0]
     Y_white = (X.sum(0) + x0)[1]
-    white = None
     for c, code in enumerate([(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)]):
         rgb, info = process_raw(_capture_flat(code, b, lcd, cfg), cfg, IspConfig(), bands=b, lcd=lcd)
         v = rgb[8, 8].astype(np.float64)
         if c == 3:
-            white = v
             # white stays neutral; the IEC matrix's 4-decimal coefficients map D65 to 1 only within 3e-4
             np.testing.assert_allclose(v / v[1], 1.0, atol=5e-4)
         else:
             expected = (X[c] + x0) @ XYZ_TO_SRGB.T / Y_white  # linear sRGB relative to the display white
             got = v / _white_level(b, lcd, cfg)
             np.testing.assert_allclose(got, expected, atol=5e-4)
-    assert white is not None
     M = np.asarray(info["colour_matrix"])
     np.testing.assert_allclose(M.sum(axis=1), 1.0, atol=2e-3)  # D65 white -> equal sRGB
 

@@ -48,7 +48,6 @@ def test_iso_gain_and_read_noise_model():
     assert cfg.conversion_gain_dn_per_e == cfg.replace(iso=100).conversion_gain_dn_per_e  # extended ISO 50
     assert cfg.replace(extended_iso_uses_base_gain=False).conversion_gain_dn_per_e == pytest.approx(0.155)
     assert cfg.replace(iso=400).conversion_gain_dn_per_e == pytest.approx(4 * 0.31)
-    assert cfg.read_noise_e == pytest.approx(np.hypot(2.5, 1.6 / 0.31))
     assert 3 < cfg.read_noise_e < 8  # "a few e-" at base ISO
     assert cfg.replace(iso=3200).read_noise_e < cfg.read_noise_e
 

@@ -137,4 +137,5 @@ class TestManifest:
         rec = {"sample_id": "a", "time_s": 1.0, "finished_utc": "t", "worker": "h:1", "seed": 3,
                "files": {"capture.json": {"sha256": "1"}, "gt_rgb.exr": {"sha256": "2"}}}
         assert comparable_record(rec) == {"sample_id": "a", "seed": 3, "files": {"gt_rgb.exr": {"sha256": "2"}}}
-        assert json.dumps(comparable_record(rec))
+        assert json.loads(json.dumps(comparable_record(rec))) == comparable_record(rec)
+        assert rec["time_s"] == 1.0 and "worker" in rec  # the input record is left as it was

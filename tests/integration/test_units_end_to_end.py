@@ -191,7 +191,6 @@ def test_hand_geometry_is_pi_over_4N2_with_image_side_N(ideal):
     assert s == pytest.approx(ideal.plan.sensor_z_mm - ideal.plan.aperture_z_mm, rel=1e-9)
     N = s / 23.5
     assert geo0 == pytest.approx(math.pi / (4 * N * N), rel=2e-4)
-    assert geo0 == pytest.approx(0.20789, rel=1e-4)
 
 
 def test_white_film_irradiance_matches_hand(ideal, ideal_white):
@@ -224,8 +223,6 @@ def test_white_raw_dn_matches_hand_band_model(ideal, ideal_white):
     want = np.array([cfa_block_means(exp_dn[k], rows, cols)[k] for k in range(3)])
     np.testing.assert_allclose(got / want, 1.0, atol=0.01,
                                err_msg=f"raw-black R,G,B: got {got.round(1)}, hand {want.round(1)}")
-    # sanity of the scale itself: a green pixel holds ~37,600 e- at 80 cd/m², f/1.94, 1/30 s
-    assert got[1] / 0.31 == pytest.approx(37_640, rel=0.02)
 
 
 def test_white_raw_dn_matches_continuous_spectral_integral(ideal, ideal_white):

@@ -3,7 +3,10 @@ import pytest
 
 from simcapture.optics import get_lens
 from simcapture.optics.imaging import chief_ray, distortion, image_height, relative_illumination
+from simcapture.optics.imaging import DESIGN_WAVELENGTH_NM
 from simcapture.optics.trace import trace_rays
+
+from closed_form import chief_ray_scale
 
 F = np.array([0.0, 10.0, 20.0, 26.5])
 
@@ -40,8 +43,10 @@ def test_distortion_sign_and_size():
     assert d.distortion_pct[0] == 0.0
     assert all(x < 0 for x in d.distortion_pct[1:]) and np.all(np.diff(d.distortion_pct) < 0)
     assert -6 < d.distortion_pct[-1] < -3
-    # the chief-ray mapping's paraxial scale: the EFL (43.41 mm) times the 1.2 m object's (s + z')/s
-    assert abs(d.paraxial_scale_mm) == pytest.approx(43.6, abs=0.3)
+    # the chief-ray mapping's paraxial scale: the closed-form paraxial chief ray through the stop centre
+    # (y = 0 at the front vertex) traced to the film at 53 mm; the finite 1.2 m object changes nothing here
+    # (the chief ray's angle is set at the stop). Agreement: 1e-6 (distortion() differentiates at a small field)
+    assert abs(d.paraxial_scale_mm) == pytest.approx(abs(chief_ray_scale(lens, DESIGN_WAVELENGTH_NM, 53.0)), rel=1e-6)
     y = image_height(lens, [26.5], 53.0)
     assert y[0] == pytest.approx(d.image_height_mm[-1])
     # the calibrated default puts A's stop at its back vertex: the chief ray through a rear stop bends

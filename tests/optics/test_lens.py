@@ -6,6 +6,7 @@ import pytest
 from simcapture.optics import LensDataError, get_lens, lens_from_dict
 from simcapture.optics.lens import flip_prescription
 from simcapture.optics.paraxial import paraxial
+from closed_form import SULTANOVA_PMMA_N, thick_lens_efl, ynu_efl
 
 
 def good():
@@ -113,8 +114,21 @@ def test_presets_have_real_geometry():
             assert diffractive or any(s.geometry.eval(np.zeros(1))[2][0] != 0 for s in lens.surfaces)
             assert lens.surfaces[0].z_vertex_mm == 0.0
             lam = diffractive[0].geometry.design_wavelength_nm if diffractive else 587.56
-            p = paraxial(lens, lam)
-            assert p.efl_mm == pytest.approx(lens.focal_length_mm)
+            # an independent closed form (the y-nu trace of the vertex powers), not paraxial() itself
+            assert paraxial(lens, lam).efl_mm == pytest.approx(ynu_efl(lens, lam), rel=1e-9)
+
+
+def test_table1_efl_from_the_lensmaker_equation_and_published_pmma():
+    """The Table-1 designs' EFL at 587.6 nm from the thick-lens equation with Sultanova's n = 1.4906.
+
+    Tolerance: the published index has 4 decimals (±5e-5), i.e. ±f·5e-5/(n-1) ≈ ±0.005 mm.
+    """
+    n = SULTANOVA_PMMA_N[587.6]
+    f_b = thick_lens_efl(0.0, -1 / 21.399, 3.0, n)          # 3 mm design: flat front, R2 = -21.399
+    f_a = thick_lens_efl(1 / 226.656, -1 / 23.164, 10.0, n)  # 10 mm design
+    for name, f in (("peng2019_3mm", f_b), ("peng2019_3mm_folded", f_b), ("peng2019_10mm", f_a),
+                    ("peng2019_10mm_folded", f_a)):
+        assert paraxial(get_lens(name), 587.6).efl_mm == pytest.approx(f, abs=0.006), name
 
 
 def test_every_preset_roundtrips_through_json():

@@ -7,16 +7,20 @@ import pytest
 from simcapture.optics import get_lens
 from simcapture.optics.report import lens_report, main
 
+from closed_form import SULTANOVA_PMMA_N, thick_lens_efl
+
 
 def test_report_dict_contents():
     r = lens_report(get_lens("peng2019_10mm_folded"), sag_tolerance_mm=1e-3, n_pupil=800)
-    assert r["paraxial"]["efl_mm"] == pytest.approx(43.408, abs=1e-3)
+    # the lensmaker's equation with Sultanova's published n(587.6 nm) = 1.4906 (4 decimals: ±0.005 mm)
+    f_a = thick_lens_efl(1 / 226.656, -1 / 23.164, 10.0, SULTANOVA_PMMA_N[587.6])
+    assert r["paraxial"]["efl_mm"] == pytest.approx(f_a, abs=0.006)
     assert r["best_focus"]["criterion"] == "peak"
     assert [f["field_deg"] for f in r["fields"]] == [0.0, 5.0, 10.0, 15.0, 20.0, 26.5]
     assert all("rms_spot_um" in f and "distortion_pct" in f for f in r["fields"])
     assert {z["surface"] for z in r["zones"]} == {"front", "back"}
     assert r["mesh"]["triangles"] > 1000 and r["mesh"]["max_sag_error_mm"] <= 1e-3
-    json.dumps(r)
+    json.dumps(r, allow_nan=False)  # raises on numpy scalars or NaN: the report is plain JSON
 
 
 def test_cli_json_and_errors(capsys, tmp_path):

@@ -203,4 +203,9 @@ def test_bad_inputs_raise():
         channel_psf_map(m, space="camera", **dict(kw, qe=np.ones((3, 3))))
     with pytest.raises(ValueError, match="pixel_pitch_um"):
         channel_psf_map(m, space="camera", **dict(kw, pixel_pitch_um=-1.0))
-    assert isinstance(channel_psf_map(m, space="camera", **kw), ChannelPSFMap)
+    # valid input: every ray at its chief ray, so each channel's PSF is the unit delta at the kernel centre
+    cm = channel_psf_map(m, space="camera", **kw)
+    h = cm.half_px
+    delta = np.zeros(cm.psfs.shape[-2:])
+    delta[h, h] = 1.0
+    np.testing.assert_allclose(cm.psfs.reshape(-1, *delta.shape), np.broadcast_to(delta, (cm.psfs[..., 0, 0].size,) + delta.shape), atol=1e-9)

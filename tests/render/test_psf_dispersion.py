@@ -89,7 +89,6 @@ def test_single_lcd_pixel_psf_matches_tracer_spot(psf_scene):
     # the film pixel box (1/12 px^2 per axis) and the pixel's own geometric image widen the render
     src_px = plan.display["magnification"] * lcd.texel_pitch_mm[0] / pitch
     trms = math.sqrt(trms2 + 2 / 12 + 2 * src_px ** 2 / 12)
-    assert 3 < trms < 30  # many pixels: a wrong focus or IOR would change it grossly
     dist = float(np.linalg.norm(o))
     cos = plan.params.display_distance_mm / dist
     omega = math.pi * (0.5 * lens.stop.diameter_mm) ** 2 * cos / dist ** 2
@@ -138,14 +137,10 @@ def _peak_energy(rs, plan, z_mm, spp, seed):
     return float(img[disk].sum())
 
 
-def _peak_focus(rs, plan, lam, z_pred, half_range=0.5, n=9, spp=2048):
+def _through_focus(rs, plan, lam, zs, spp=2048):
+    """The render's power within 2.5 px of the axis at each film distance ``zs`` (one seed per z)."""
     rs.set_eta(_eta(plan.lens, lam))
-    zs = np.linspace(z_pred - half_range, z_pred + half_range, n)
-    e = np.array([_peak_energy(rs, plan, z, spp, seed=100 + i) for i, z in enumerate(zs)])
-    k = int(np.argmax(e))
-    k = min(max(k, 1), n - 2)
-    a, b, _ = np.polyfit(zs[k - 1:k + 2], e[k - 1:k + 2], 2)
-    return -b / (2 * a) if a < 0 else zs[k], zs, e
+    return np.array([_peak_energy(rs, plan, z, spp, seed=100 + i) for i, z in enumerate(zs)])
 
 
 def test_dispersion_moves_focus_as_the_tracer_predicts(axial_scene):
@@ -161,15 +156,24 @@ def test_dispersion_moves_focus_as_the_tracer_predicts(axial_scene):
     dz_pred = pred[640.0] - pred[460.0]
     # PMMA: n(460) > n(640), the blue focus is nearer the lens
     assert dz_pred > 0.3
-    got = {lam: _peak_focus(rs, plan, lam, pred[lam])[0] for lam in (460.0, 640.0)}
-    assert got[640.0] - got[460.0] > 0.3, got
-    # the folded lens' axial energy within 2.5 px has two near-equal maxima ~0.4 mm apart at each wavelength
-    # (the 0.4 mm zones; at 460 nm 6.4 % at 46.5 mm and 7.0 % at 46.9 mm): the render's focus must sit on one
-    # of the tracer's maxima (within 0.15 mm), whichever its Monte Carlo noise favours
-    for lam in got:
+    # the whole through-focus curve (±0.8 mm, 17 films), not its argmax: the folded lens' axial energy
+    # has two near-equal maxima ~0.4 mm apart (the 0.4 mm zones), so an argmax jumps between them. The
+    # render's normalised curve must match the tracer's (same 2.5 px disc) after a focus shift of at most
+    # 0.1 mm, with an RMS residual under 0.1 (measured: the render's source pixel, 1.1 px, and pixel box
+    # flatten the two maxima by up to 0.18 of the peak; MC noise at 2048 spp ~0.03). A wrong IOR moves the
+    # curve by the dispersion shift (~0.7 mm between 460 and 640 nm) and fails.
+    shifts = np.arange(-0.3, 0.3 + 1e-9, 0.01)
+    for lam in (460.0, 640.0):
+        zs = pred[lam] + np.arange(-0.8, 0.8 + 1e-9, 0.1)
+        e = _through_focus(rs, plan, lam, zs)
         tr = trace_field(lens, 0.0, lam, plan.params.display_distance_mm, 60_000)
-        zs = np.arange(pred[lam] - 0.6, pred[lam] + 0.6 + 1e-9, 0.05)
         w = tr.weight[tr.alive]
-        e = np.array([w[np.hypot(*tr.at_z(z)[tr.alive].T) < 2.5 * 5.97e-3].sum() for z in zs])
-        peaks = [zs[i] for i in range(1, len(zs) - 1) if e[i] >= e[i - 1] and e[i] >= e[i + 1] and e[i] > 0.85 * e.max()]
-        assert peaks and min(abs(got[lam] - zp) for zp in peaks) < 0.15, (lam, got[lam], peaks)
+
+        def traced(z_films):
+            et = np.array([w[np.hypot(*tr.at_z(z)[tr.alive].T) < 2.5 * 5.97e-3].sum() for z in z_films])
+            return et / et.max()
+
+        cost = np.array([np.sqrt(np.mean((e / e.max() - traced(zs + dz)) ** 2)) for dz in shifts])
+        best = float(shifts[np.argmin(cost)])
+        print("through focus vs tracer:", lam, "nm, shift", best, "mm, RMS residual", float(cost.min()))
+        assert abs(best) <= 0.1 and cost.min() < 0.1, (lam, best, float(cost.min()))

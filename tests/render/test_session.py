@@ -100,15 +100,16 @@ def test_second_band_reuses_the_compiled_kernel(mono_variant, tmp_path):
 
 
 def test_mc_error_follows_inverse_sqrt_spp(ideal_session, tmp_path):
-    lo = ideal_session.capture(None, tmp_path / "lo", seed=3, overrides={"spp": 8, "batches": 4})
-    hi = ideal_session.capture(None, tmp_path / "hi", seed=3, overrides={"spp": 128, "batches": 4})
-    ratio = lo["mc_rel_error"] / hi["mc_rel_error"]
-    assert ratio == pytest.approx(4.0, rel=0.3)  # sqrt(128 / 8)
+    lo = ideal_session.capture(None, tmp_path / "lo", seed=3, overrides={"spp": 16, "batches": 16})
+    hi = ideal_session.capture(None, tmp_path / "hi", seed=3, overrides={"spp": 256, "batches": 16})
+    # the exponent of err ∝ spp^-α: 0.5 for independent samples. With K = 16 batches over 896 lit pixels
+    # α scatters by ±0.01 between seeds (8 seeds: 0.489-0.508), so ±0.04 in α (±12 % in the ratio, was ±30 %)
+    # holds for Monte Carlo and fails for correlated batches or a wrong √K
+    alpha = math.log(lo["mc_rel_error"] / hi["mc_rel_error"]) / math.log(256 / 16)
+    assert alpha == pytest.approx(0.5, abs=0.04), alpha
 
 
 def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, monkeypatch):
-    from simcapture.render import session as S
-
     real = io.write_png
     calls = {"n": 0}
 
@@ -129,7 +130,6 @@ def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, mo
     for n in names:  # what was written is whole
         if n.endswith(".exr"):
             io.read_exr(tmp_path / n)
-    assert S is not None
 
 
 def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path):
@@ -140,7 +140,9 @@ def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path
         assert k in on_disk
     assert on_disk["versions"]["mitsuba"] == "3.9.1"
     assert on_disk["params"]["exposure_s"] > 0 and on_disk["params"]["lens"] == "ideal"
-    assert all(b["time_s"] > 0 for b in on_disk["bands"]["per_band"])
+    # the timings are nested intervals of one clock: bands within the render, render within the total
+    t = on_disk["times_s"]
+    assert sum(b["time_s"] for b in on_disk["bands"]["per_band"]) + t["gt"] <= t["render"] <= t["total"]
     for f in ("capture_raw.exr", "capture_rgb.exr", "gt_rgb.exr", "capture.png", "gt.png"):
         assert (tmp_path / f).is_file()
     raw = io.read_exr(tmp_path / "capture_raw.exr")["raw"]

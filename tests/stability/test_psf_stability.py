@@ -67,7 +67,11 @@ def test_pinhole_psf_is_a_delta_and_the_fast_path_is_exact():
                       settings=FastSettings(n_rings=3, rays_per_psf=1024, supersample=1),
                       panel=PanelGeometry(32 * 0.05 * D / 44.0, 24 * 0.05 * D / 44.0))
     m = fr.psf_map
-    assert np.all(m.encircled_energy(0, f, 0.2, pixel_pitch_um=50.0) == pytest.approx(1.0) for f in range(3))
+    # the hole's geometric shadow on the film has radius a (1 + s/D) = 0.1 px: all energy within 0.2 px
+    ee = [m.encircled_energy(0, f, 0.2, pixel_pitch_um=50.0) for f in range(3)]
+    np.testing.assert_allclose(ee, 1.0, rtol=1e-6)  # float32 ray weights
+    # ... and spread over that disc: within 0.02 px only ~(0.02/0.1)² = 4 % of it (not a point)
+    assert all(m.encircled_energy(0, f, 0.02, pixel_pitch_um=50.0) < 0.2 for f in range(3))
     a = 0.005
     assert m.throughput_sr[0, 0] == pytest.approx(math.pi * a**2 / (a**2 + D**2), rel=1e-3)
     disp = np.random.default_rng(0).random((24, 32))
