@@ -48,12 +48,34 @@ def test_bad_inputs_are_named(tmp_path):
         io.ensure_writable_dir(tmp_path / "file")
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores folder permissions")
-def test_unwritable_folder_is_a_clear_error(tmp_path):
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A folder nobody can write, root included: a read-only tmpfs (root ignores permission bits), or,
+    for a user without mount rights, a folder of mode 0500."""
+    import subprocess
+
     ro = tmp_path / "ro"
-    ro.mkdir(mode=0o500)
+    ro.mkdir()
+    if os.geteuid() != 0:
+        ro.chmod(0o500)
+        yield ro
+        ro.chmod(0o700)
+        return
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=16k", "tmpfs", str(ro)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("running as root without mount rights: cannot make a folder root may not write")
+    try:
+        yield ro
+    finally:
+        subprocess.run(["umount", "-l", str(ro)], capture_output=True)
+
+
+def test_unwritable_folder_is_a_clear_error(read_only_dir):
     with pytest.raises(io.OutputError, match="not writable"):
-        io.write_json(ro / "x.json", {})
+        io.ensure_writable_dir(read_only_dir)
+    with pytest.raises(io.OutputError, match="not writable|cannot"):
+        io.write_json(read_only_dir / "x.json", {})
+    assert list(read_only_dir.iterdir()) == []  # and nothing was left behind
 
 
 def test_written_files_get_umask_permissions_not_mkstemp_0600(tmp_path):

@@ -229,14 +229,7 @@ def test_traverse_round_trip_and_no_recompile(mono):
     params.update()
     sensor = scene.sensors()[0]
     assert sensor.value("sensor_z") == 80.0
-    if dr.is_jit_v(mi.Float):
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        dr.kernel_history()
     e80 = render_np(mi, scene)[1, 4]
-    if dr.is_jit_v(mi.Float):
-        hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
-        assert hist and all(k["cache_hit"] for k in hist), "a new sensor_z recompiled the kernel"
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
     # pinhole: E ~ 1/d^2 near the axis (cos^4 at h = 0.5 mm is 1 - 3e-4)
     assert e40 / e80 == pytest.approx(4.0, rel=0.01)
     params["sensor.sensor_z"] = mi.Float(-1.0) if dr.is_jit_v(mi.Float) else dr.scalar.ArrayXf([-1.0])
@@ -244,6 +237,26 @@ def test_traverse_round_trip_and_no_recompile(mono):
 
     with pytest.raises(FilmPlaneError, match="sensor_z"):
         params.update()
+
+
+def test_new_sensor_z_reuses_the_kernel(mono, jit_variant):
+    import drjit as dr
+
+    mi = mono
+    scene = make_scene(mi, {"lens_mode": "pinhole", "sensor_z": 40.0, "aperture_diameter": 0.5,
+                            "pixel_pitch_um": 1000.0}, big_emitter(mi), width=9, height=3, spp=64)
+    render_np(mi, scene)
+    params = mi.traverse(scene)
+    params["sensor.sensor_z"] = mi.Float(80.0)
+    params.update()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        render_np(mi, scene)
+        hist = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert hist and all(k["cache_hit"] for k in hist), "a new sensor_z recompiled the kernel"
 
 
 @pytest.mark.parametrize("props, match", [

@@ -14,7 +14,6 @@ from simcapture.dataset import comparable_record, generate, latest_records, read
 
 from .conftest import write_config
 
-pytest.importorskip("mitsuba")
 REPO = Path(__file__).resolve().parents[2]
 TRACE = dict(method="trace", lens="peng2019_3mm_folded", width=32, height=24, spp=4,
              extra_defines={"gt_spp": "4", "batches": "2"}, variations=False)

@@ -180,6 +180,22 @@ def test_output_that_cannot_be_created(tmp_path, image_dir):
     assert cli(["generate", str(cfg), "--no-progress"]) == 3
 
 
+def _has_files(folder: Path) -> bool:
+    """``folder`` holds something; False once the job has renamed or removed it (a race we expect)."""
+    try:
+        return any(folder.iterdir())
+    except OSError:
+        return False
+
+
+def _running(pid: int) -> bool:
+    """``pid`` exists and is not a zombie; a process that exits between the checks is not running."""
+    try:
+        return "zombie" not in Path(f"/proc/{pid}/status").read_text().lower()
+    except OSError:
+        return False
+
+
 def _children(pid: int) -> list[int]:
     try:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
@@ -204,7 +220,7 @@ def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir, work
             manifest = out / "manifest.jsonl"
             n_done = manifest.read_text().count("\n") if manifest.exists() else 0
             tmps = list((out / "samples").glob(".tmp-*")) if (out / "samples").exists() else []
-            if n_done >= 3 and tmps and any(tmps[0].iterdir()):
+            if n_done >= 3 and tmps and _has_files(tmps[0]):
                 orphans = _children(proc.pid)
                 os.kill(proc.pid, signal.SIGKILL)
                 killed_in_sample = tmps[0].name
@@ -216,11 +232,9 @@ def test_resume_after_kill_9_in_the_middle_of_a_sample(tmp_path, image_dir, work
     assert proc.returncode == -signal.SIGKILL
     for pid in orphans:                            # pool workers notice the dead driver and exit
         t_end = time.monotonic() + 60
-        while Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text().lower() \
-                and time.monotonic() < t_end:
+        while _running(pid) and time.monotonic() < t_end:
             time.sleep(0.05)
-        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower(), \
-            f"pool worker {pid} outlived its killed driver"
+        assert not _running(pid), f"pool worker {pid} outlived its killed driver"
     left = list((out / "samples").glob(".tmp-*"))
     assert left, "the killed sample's temporary folder should still be there"
     before = _latest(out)

@@ -97,9 +97,10 @@ def test_rerun_reuses_and_worker_count_does_not_change_bytes(dataset):
     assert _digests(tmp / "out2" / "psf") == before
 
 
-def test_verify_catches_a_changed_psf_file_and_incomplete_map_is_rebuilt(dataset):
-    tmp, images, cfg, _ = dataset
-    out = tmp / "out2"
+def test_verify_catches_a_changed_psf_file_and_incomplete_map_is_rebuilt(dataset, tmp_path):
+    _, images, cfg, _ = dataset
+    out = tmp_path / "out"                           # its own OUT: no other test's folder
+    job.generate(cfg, out=out, workers=1, progress=False, base=ROOT, limit=1)
     f = out / "psf" / "psf_01.exr"
     good = f.read_bytes()
     f.write_bytes(good[:-8] + b"\0" * 8)

@@ -51,11 +51,9 @@ def test_plate_transmits_fresnel_squared(mi):
         np.testing.assert_allclose(plate / bare, (1 - R) ** 2, rtol=0.004)
 
 
-def test_new_ior_reuses_the_kernel(mi):
+def test_new_ior_reuses_the_kernel(mi, jit_variant):
     import drjit as dr
 
-    if not dr.is_jit_v(mi.Float):
-        pytest.skip("JIT only")
     scene = _scene(mi, True, 1.5)
     integ = scene.integrator()
     a = _render(mi, scene)

@@ -83,12 +83,7 @@ def test_band_skipping_drops_bands_without_emission_or_sensitivity(mono_variant,
     assert len(rec["bands"]["per_band"]) == len(kept)  # only kept bands were rendered
 
 
-def test_second_band_reuses_the_compiled_kernel(mono_variant, tmp_path):
-    import drjit as dr
-    import mitsuba as mi
-
-    if not dr.is_jit_v(mi.Float):
-        pytest.skip("kernel caching is a JIT property")
+def test_second_band_reuses_the_compiled_kernel(jit_variant, tmp_path):
     from simcapture.render.session import CaptureSession
 
     sess = CaptureSession("scenes/lcd.xml", {**SMALL, "resolution": "32x24"})
@@ -221,9 +216,11 @@ def _cli(capsys, *args):
     (["-D", "exposure=0"], "'exposure'"),
     (["-D", "image=skimage:no_such_sample"], "no sample image"),
 ])
-def test_cli_one_line_errors(capsys, mono_variant, args, match):
-    rc, err = _cli(capsys, *args, "--out", "/tmp/simcapture-test-unused")
+def test_cli_one_line_errors(capsys, mono_variant, tmp_path, args, match):
+    out = tmp_path / "out"
+    rc, err = _cli(capsys, *args, "--out", str(out))
     assert rc == 2 and err.startswith("simcapture.render: error:") and match in err
+    assert not out.exists() or not any(out.iterdir())  # a bad argument writes nothing
 
 
 def test_cli_unreadable_image_and_unwritable_output(capsys, mono_variant, tmp_path):
@@ -290,9 +287,11 @@ def test_noise_off_gives_the_expected_raw(mono_variant, tmp_path):
         resolve_params("scenes/lcd.xml", {"noise": "shot,gremlins"})
 
 
-def test_scalar_fallback_renders_the_same_irradiance(mono_variant, tmp_path):
+def test_scalar_fallback_renders_the_same_irradiance(jit_variant, tmp_path):
     """scalar_rgb (no JIT: mi.render per film, Python integrator per ray) vs the JIT variant."""
     import mitsuba as mi
+
+    mono_variant = jit_variant  # never scalar_rgb itself: the comparison would be with itself
 
     from simcapture.render.session import CaptureSession
 
