@@ -299,14 +299,14 @@ def plot_error_vs_time(res: dict, path) -> Path:
     return path
 
 
-def _parse_defines(items):
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise SystemExit(f"-D expects name=value, got {it!r}")
-        k, v = it.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
+def _int_list(name: str, text: str) -> list[int]:
+    try:
+        vals = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ValueError(f"{name} {text!r}: expected comma-separated integers, e.g. 16,64,256") from None
+    if not vals or min(vals) < 1:
+        raise ValueError(f"{name} {text!r}: expected integers >= 1")
+    return vals
 
 
 def main(argv=None) -> int:
@@ -323,13 +323,31 @@ def main(argv=None) -> int:
     ev.add_argument("--seed", type=int, default=7)
     ev.add_argument("--out", default="out/report", help="folder for error_vs_time.{json,png,txt}")
     args = ap.parse_args(argv)
-    from simcapture.io import atomic_path, write_json
+    from simcapture.display import ImageFileError
+    from simcapture.io import OutputError, atomic_path, ensure_writable_dir, write_json
+    from simcapture.render.params import ParameterError, parse_defines, resolve_params
+    from simcapture.render.session import load_image
 
-    res = error_vs_time(args.scene, _parse_defines(args.defines), images=[s for s in args.images.split(",") if s],
-                        ref_spp=args.ref_spp, ref_batches=args.ref_batches,
-                        trace_spp=[int(s) for s in args.trace_spp.split(",") if s],
-                        fast_presets=[s for s in args.fast.split(",") if s], seed=args.seed)
-    out = Path(args.out)
+    try:
+        # everything cheap is checked before the (long) reference trace
+        defines = parse_defines(args.defines)
+        resolve_params(args.scene, defines)
+        trace_spp = _int_list("--trace-spp", args.trace_spp)
+        fast = [s for s in args.fast.split(",") if s]  # names checked by error_vs_time, before any trace
+        if args.ref_spp < 1 or args.ref_batches < 2:
+            raise ValueError(f"--ref-spp {args.ref_spp} / --ref-batches {args.ref_batches}: need spp >= 1 and "
+                             f">= 2 batches (the reference's noise is estimated from their spread)")
+        images = [s for s in args.images.split(",") if s]
+        if not images:
+            raise ValueError("--images: give at least one image")
+        for im in images:
+            load_image(im)  # a missing file or unknown skimage sample: ImageError
+        out = ensure_writable_dir(args.out)
+        res = error_vs_time(args.scene, defines, images=images, ref_spp=args.ref_spp, ref_batches=args.ref_batches,
+                            trace_spp=trace_spp, fast_presets=fast, seed=args.seed)
+    except (ParameterError, ImageFileError, OutputError, FileNotFoundError, ValueError) as exc:
+        print(f"simcapture.report: error: {exc}", file=sys.stderr)
+        return 2
     table = format_table(res)
     print(table)
     write_json(out / "error_vs_time.json", res)
