@@ -18,6 +18,9 @@ Steps of :func:`run_isp` (raw DN ``(H, W)`` -> linear RGB ``(H, W, 3)``):
    ``XYZ = X·rgb``, so over everything the display can show the fit is exact: ``M ∝ M_sRGB · X · C⁻¹``
    (no metamerism error; objects with other spectra, e.g. the 3-D scene, would need a broader training set).
    ``M`` is scaled so that the display white maps to equal sRGB values (``M·1 = 1`` for a D65 white).
+   A narrow-band or monochrome capture (fewer than three independent band responses, e.g.
+   ``bands=520:580:2``) has no such matrix: :func:`process_raw` then skips step 4 with a
+   :class:`ColourMatrixWarning`, and its output is white-balanced camera RGB (``info["output"]``).
 
 :func:`srgb_encode` makes previews (clip to [0, 1], inverse sRGB EOTF).
 """
@@ -44,7 +47,10 @@ __all__ = [
     "apply_white_balance",
     "demosaic",
     "fit_colour_matrix",
+    "DegenerateColoursError",
+    "ColourMatrixWarning",
     "display_colour_matrix",
+    "display_colour_matrix_or_none",
     "apply_colour_matrix",
     "run_isp",
     "process_raw",
@@ -158,6 +164,14 @@ def demosaic(cfa, pattern: str = "RGGB", method: str = "malvar2004") -> np.ndarr
     return out[pad:-pad, pad:-pad]
 
 
+class DegenerateColoursError(ValueError):
+    """The training colours span fewer than three dimensions: no 3x3 colour matrix can be fitted."""
+
+
+class ColourMatrixWarning(RuntimeWarning):
+    """The colour matrix was skipped (a narrow-band or monochrome capture)."""
+
+
 def fit_colour_matrix(camera_rgb, target_rgb) -> np.ndarray:
     """Least-squares 3x3 ``M`` with ``target ≈ camera @ M.T`` over N >= 3 training colours ``(N, 3)``."""
     A = np.asarray(camera_rgb, dtype=np.float64)
@@ -166,7 +180,7 @@ def fit_colour_matrix(camera_rgb, target_rgb) -> np.ndarray:
         raise ValueError(f"fit_colour_matrix: need camera and target of one shape (N >= 3, 3), got {A.shape}, {T.shape}")
     M_T, _, rank, _ = np.linalg.lstsq(A, T, rcond=None)
     if rank < 3:
-        raise ValueError("fit_colour_matrix: training colours are degenerate (rank < 3)")
+        raise DegenerateColoursError(f"fit_colour_matrix: training colours are degenerate (rank {rank} < 3)")
     return M_T.T
 
 
@@ -220,6 +234,16 @@ def run_isp(raw_dn, sensor: SensorConfig, *, wb_gains=None, colour_matrix=None, 
     return rgb.astype(np.float32)
 
 
+def display_colour_matrix_or_none(bands: Bands, lcd, sensor: SensorConfig, *, wb_gains=None,
+                                  qe=None) -> tuple[np.ndarray | None, str | None]:
+    """:func:`display_colour_matrix`, or ``(None, reason)`` when ``bands`` cannot tell three colours apart."""
+    try:
+        return display_colour_matrix(bands, lcd, sensor, wb_gains=wb_gains, qe=qe), None
+    except DegenerateColoursError as exc:
+        return None, (f"{len(bands)} band(s) {bands.center_nm.round(1).tolist()} nm give the camera fewer than "
+                      f"three independent colours ({exc}): no colour matrix, output is white-balanced camera RGB")
+
+
 def process_raw(raw_dn, sensor: SensorConfig, isp: IspConfig = IspConfig(), *, bands: Bands | None = None,
                 lcd=None, qe=None, origin_px: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, dict]:
     """:func:`run_isp` with the choices of ``isp``; ``bands`` and ``lcd`` are needed for the display-based
@@ -237,10 +261,20 @@ def process_raw(raw_dn, sensor: SensorConfig, isp: IspConfig = IspConfig(), *, b
                                      pattern_at(sensor.cfa_pattern, *origin_px))
     else:
         g = np.ones(3)
-    M = display_colour_matrix(bands, lcd, sensor, wb_gains=g, qe=qe) if isp.output == "srgb_linear" else None
+    M, skipped, output = None, None, isp.output
+    if isp.output == "srgb_linear":
+        M, skipped = display_colour_matrix_or_none(bands, lcd, sensor, wb_gains=g, qe=qe)
+        if skipped:
+            import warnings
+
+            warnings.warn(f"colour matrix skipped: {skipped}", ColourMatrixWarning, stacklevel=2)
+            output = "camera_rgb"
     rgb = run_isp(raw_dn, sensor, wb_gains=g, colour_matrix=M, demosaic_method=isp.demosaic, origin_px=origin_px)
-    return rgb, {"white_balance": isp.white_balance, "wb_gains": np.asarray(g).tolist(), "demosaic": isp.demosaic,
-                 "output": isp.output, "colour_matrix": None if M is None else M.tolist()}
+    info = {"white_balance": isp.white_balance, "wb_gains": np.asarray(g).tolist(), "demosaic": isp.demosaic,
+            "output": output, "colour_matrix": None if M is None else M.tolist()}
+    if skipped:
+        info["colour_matrix_skipped"] = skipped
+    return rgb, info
 
 
 def srgb_encode(linear) -> np.ndarray:

@@ -20,7 +20,8 @@ from typing import Iterable, Iterator
 
 from .worker import FatalOutputError, RendererSetupError, SampleWorker, init_worker, run_sample
 
-__all__ = ["EXECUTORS", "WorkerCrashed", "default_workers", "run_serial", "run_pool", "run_ray", "run_tasks"]
+__all__ = ["EXECUTORS", "WorkerCrashed", "check_run_options", "default_workers", "run_serial", "run_pool", "run_ray",
+           "run_tasks"]
 
 EXECUTORS = ("pool", "ray")
 
@@ -115,18 +116,23 @@ def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None, thr
             ray.shutdown()
 
 
-def run_tasks(tasks: list[dict], *, executor: str = "pool", workers: int | None = None,
-              address: str | None = None, threads: int | None = None) -> Iterator[dict]:
-    """Dispatch to an executor. ``workers=None``: one per core; ``pool`` with 1 worker runs serially.
-
-    ``threads``: render threads per worker (Mitsuba/drjit); default cores // workers for the pool, the
-    library's default (all cores) in serial, 1 per Ray actor."""
+def check_run_options(executor: str = "pool", workers: int | None = None, threads: int | None = None) -> None:
+    """Raise ``ValueError`` for an unknown executor or a worker/thread count below 1 (before any work)."""
     if executor not in EXECUTORS:
         raise ValueError(f"--executor: got {executor!r}, expected one of {list(EXECUTORS)}")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers: got {workers}, expected >= 1")
     if threads is not None and threads < 1:
         raise ValueError(f"--threads: got {threads}, expected >= 1")
+
+
+def run_tasks(tasks: list[dict], *, executor: str = "pool", workers: int | None = None,
+              address: str | None = None, threads: int | None = None) -> Iterator[dict]:
+    """Dispatch to an executor. ``workers=None``: one per core; ``pool`` with 1 worker runs serially.
+
+    ``threads``: render threads per worker (Mitsuba/drjit); default cores // workers for the pool, the
+    library's default (all cores) in serial, 1 per Ray actor."""
+    check_run_options(executor, workers, threads)
     if executor == "ray":
         return run_ray(tasks, workers, address, threads)
     n = workers or default_workers()

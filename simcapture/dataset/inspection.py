@@ -139,6 +139,7 @@ def reproduce(out: str | Path, sample_id: str, dest: str | Path | None = None) -
     "scene_changed"}`` over the image files (``capture.json`` holds timings and is not compared).
     """
     out = Path(out)
+    _require_dataset(out)
     records, _ = read_manifest(out / MANIFEST_NAME)
     rec = latest_records(records).get(sample_id)
     if rec is None:

@@ -34,7 +34,7 @@ from pathlib import Path
 from simcapture import io
 
 from .config import ConfigError, DatasetConfig, content_dict, content_sha256, load_config
-from .executors import WorkerCrashed, default_workers, run_tasks
+from .executors import WorkerCrashed, check_run_options, default_workers, run_tasks
 from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, files_have_recorded_sizes, latest_records, read_manifest
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
@@ -294,6 +294,7 @@ def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = Non
         Render threads per worker (see :func:`simcapture.dataset.executors.run_tasks`).
     """
     t0 = time.perf_counter()
+    check_run_options(executor, workers, threads)  # before anything is written (OUT, its PSF map)
     config_text = None
     if isinstance(config, DatasetConfig):
         cfg = config.validate()

@@ -129,7 +129,7 @@ def build_psf_map(scene: str, defines: dict, settings: PSFExportSettings = PSFEx
               "resolution": [W, H], "pixel_pitch_um": p.pixel_pitch_um, "bands_nm": bands.edges_nm.tolist(),
               "focus_wavelength_nm": p.focus_wavelength_nm, "max_interfaces": max(1, p.max_depth - 1),
               "exit_aperture_mm": [plan.aperture_z_mm, plan.aperture_diameter_mm],
-              "wb_gains": weighting.wb_gains.tolist(), "colour_matrix": weighting.colour_matrix.tolist(),
+              "wb_gains": weighting.wb_gains.tolist(), "colour_matrix": None if weighting.colour_matrix is None else weighting.colour_matrix.tolist(),
               "settings": asdict(settings), "trace_s": trace_s, "build_s": cmap.info["build_s"]}
     return cmap, band_map, inputs
 

@@ -120,7 +120,8 @@ class ChannelWeighting:
     qe : (B, 3) display-white photon-weighted band QE.
     white_radiance : (B,) band radiance of the display white (primaries + black), W·sr⁻¹·m⁻²·nm⁻¹.
     wb_gains : (3,) display white balance ``g``.
-    colour_matrix : (3, 3) colour matrix ``M`` (white-balanced camera RGB -> linear sRGB).
+    colour_matrix : (3, 3) colour matrix ``M`` (white-balanced camera RGB -> linear sRGB); None for a
+        narrow-band capture (fewer than three independent colours).
     mix : ``M · diag(g)`` for ``space="capture_rgb"``, None for ``space="camera"``.
     space : one of :data:`SPACES`.
     """
@@ -128,7 +129,7 @@ class ChannelWeighting:
     qe: np.ndarray
     white_radiance: np.ndarray
     wb_gains: np.ndarray
-    colour_matrix: np.ndarray
+    colour_matrix: np.ndarray | None
     mix: np.ndarray | None
     space: str
 
@@ -141,7 +142,7 @@ def display_channel_weighting(bands, lcd, sensor, *, space: str = "capture_rgb")
     ``capture_rgb.exr`` (or of the camera channels, ``space="camera"``).
     """
     from simcapture.camera import display_band_qe
-    from simcapture.camera.isp import display_colour_matrix, display_white_balance
+    from simcapture.camera.isp import display_colour_matrix_or_none, display_white_balance
     from simcapture.display import black_band_radiance, primaries_band_radiance
 
     if space not in SPACES:
@@ -149,10 +150,12 @@ def display_channel_weighting(bands, lcd, sensor, *, space: str = "capture_rgb")
     qe = display_band_qe(bands, lcd, sensor)
     white = primaries_band_radiance(bands, lcd).sum(axis=1) + black_band_radiance(bands, lcd)
     g = display_white_balance(bands, lcd, sensor, qe=qe)
-    M = display_colour_matrix(bands, lcd, sensor, wb_gains=g, qe=qe)
-    mix = None if space == "camera" else M @ np.diag(g)
-    return ChannelWeighting(qe=qe, white_radiance=white, wb_gains=np.asarray(g), colour_matrix=np.asarray(M),
-                            mix=mix, space=space)
+    M, _ = display_colour_matrix_or_none(bands, lcd, sensor, wb_gains=g, qe=qe)
+    # a narrow-band capture has no colour matrix (camera.isp.process_raw skips it): capture_rgb is then
+    # white-balanced camera RGB, and so is the map
+    mix = None if space == "camera" else (np.diag(g) if M is None else M @ np.diag(g))
+    return ChannelWeighting(qe=qe, white_radiance=white, wb_gains=np.asarray(g),
+                            colour_matrix=None if M is None else np.asarray(M), mix=mix, space=space)
 
 
 def white_band_weights(psf_map: PSFMap, bands, qe, white_radiance, *, fld: int, pixel_pitch_um: float) -> np.ndarray:

@@ -215,6 +215,10 @@ def _cli(capsys, *args):
     (["-D", "resolution=0x10"], "'resolution'"),
     (["-D", "exposure=0"], "'exposure'"),
     (["-D", "image=skimage:no_such_sample"], "no sample image"),
+    (["-D", "spp"], "expected name=value"),
+    (["-D", "=8"], "empty parameter name"),
+    (["-D", " =8"], "empty parameter name"),
+    (["--method", "fast", "-D", "spp=0"], "'spp'"),
 ])
 def test_cli_one_line_errors(capsys, mono_variant, tmp_path, args, match):
     out = tmp_path / "out"
@@ -477,3 +481,35 @@ def test_gt_scale_is_measured_on_the_display_when_it_misses_the_film_centre(mono
     assert x0 == pytest.approx(m * d["display_x"], rel=0.01) and y0 == pytest.approx(m * d["display_y"], rel=0.01)
     assert x0 > 5.0 and y0 > 3.0  # well away from the film centre, which the panel does not cover
     assert s["ratio"] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_cli_method_fast_writes_a_capture(capsys, mono_variant, tmp_path):
+    """``--method fast`` through the CLI: the PSF path's capture, its record says so."""
+    rc, err = _cli(capsys, "--method", "fast", "--preview", "-D", "resolution=24x16", "--out", str(tmp_path))
+    assert rc == 0, err
+    rec = io.read_json(tmp_path / "capture.json")
+    assert rec["method"] == "fast" and rec["mc_rel_error"] is None  # no Monte Carlo in the fast path
+    raw = io.read_exr(tmp_path / "capture_raw.exr")["raw"]
+    assert raw.shape == (16, 24) and raw.max() > 512 + 100  # the display's light reached the film
+
+
+@pytest.mark.parametrize("bands", ["520:580:2", "550:560:1"])
+def test_narrow_band_capture_skips_the_colour_matrix_with_a_warning(capsys, mono_variant, tmp_path, bands):
+    """Fewer than three independent band responses: raw and bands.exr are written, the colour matrix is
+    skipped with a ColourMatrixWarning, capture_rgb/gt_rgb are white-balanced camera RGB."""
+    from simcapture.camera.isp import ColourMatrixWarning
+    from simcapture.render.__main__ import main
+
+    with pytest.warns(ColourMatrixWarning, match="colour matrix skipped"):
+        rc = main(["scenes/lcd_ideal.xml", "--no-progress", "--preview", "--save-bands", "-D", f"bands={bands}",
+                   "-D", "resolution=24x16", "--out", str(tmp_path)])
+    assert rc == 0, capsys.readouterr().err
+    rec = io.read_json(tmp_path / "capture.json")
+    n = int(bands.split(":")[2])
+    assert len([k for k in io.read_exr(tmp_path / "bands.exr") if k.startswith("E_")]) == n
+    assert io.read_exr(tmp_path / "capture_raw.exr")["raw"].shape == (16, 24)
+    assert rec["isp"]["colour_matrix"] is None and rec["isp"]["output"] == "camera_rgb"
+    assert f"rank {min(n, 2)} < 3" in rec["isp"]["colour_matrix_skipped"]
+    rgb = io.read_exr(tmp_path / "capture_rgb.exr")["RGB"]
+    gt = io.read_exr(tmp_path / "gt_rgb.exr")["RGB"]
+    assert np.all(np.isfinite(rgb)) and np.all(np.isfinite(gt)) and gt.mean() > 0
