@@ -323,7 +323,7 @@ def main(argv=None) -> int:
     try:
         cfg = load_config(a.config, ov)
         res = train(cfg, restart=a.restart)
-    except (ValueError, FileNotFoundError, CheckpointError) as exc:
+    except (ValueError, OSError, CheckpointError) as exc:  # OSError: missing files, an unwritable --out
         print(f"recon.train: error: {exc}", file=sys.stderr)
         return 2
     print(f"done: step {res['step']}, validation {res['val']}, outputs in {res['out_dir']}")
