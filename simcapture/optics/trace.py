@@ -451,6 +451,40 @@ def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> Trac
     wavelength_nm
         Vacuum wavelength; must be inside every material's range (``WavelengthRangeError`` otherwise).
     """
+    p, d = _prepared_rays(origins_mm, directions)
+    n_rays = len(p)
+    alive = d[:, 2] > 0
+    st = _RayState(alive=alive, clipped=~alive, tir=np.zeros(n_rays, dtype=bool), weight=np.ones(n_rays),
+                   opl=np.zeros(n_rays), stray=np.zeros(n_rays, dtype=bool))
+    if lens.kind in ("ideal", "pinhole"):
+        p, d = _through_thin_lens(lens, p, d, st)
+        return TraceResult(p, d, np.where(st.alive, st.weight, 0.0), st.alive, st.tir, st.clipped, st.opl, 1.0,
+                           st.stray)
+    for surface in lens.surfaces:
+        _through_surface(lens, surface, wavelength_nm, p, d, st)
+    # a stop on or behind the last vertex plane: rays leave a surface that sags toward the scene (z <
+    # vertex) before they cross it, so no segment above met it (>=: a stop exactly at the vertex plane)
+    if lens.stop.z_mm >= lens.last_vertex_z_mm:
+        _check_stop(lens, p, p, d, st.alive, st.clipped, final=True)
+    n_out = lens.surfaces[-1].material_after.n(wavelength_nm)
+    return TraceResult(p, d, np.where(st.alive, st.weight, 0.0), st.alive, st.tir, st.clipped, st.opl,
+                       float(n_out), st.stray)
+
+
+@dataclass
+class _RayState:
+    """Per-ray state of :func:`trace_rays`, updated in place surface by surface."""
+
+    alive: np.ndarray
+    clipped: np.ndarray
+    tir: np.ndarray
+    weight: np.ndarray
+    opl: np.ndarray
+    stray: np.ndarray
+
+
+def _prepared_rays(origins_mm, directions) -> tuple[np.ndarray, np.ndarray]:
+    """Checked float64 copies ``(N, 3)`` of the origins and the normalised directions."""
     p = np.array(origins_mm, dtype=np.float64, copy=True).reshape(-1, 3)
     d = np.array(directions, dtype=np.float64, copy=True).reshape(-1, 3)
     if p.shape != d.shape:
@@ -461,82 +495,74 @@ def trace_rays(lens: Lens, origins_mm, directions, wavelength_nm: float) -> Trac
     if np.any(norm == 0):
         raise ValueError("trace_rays: a direction has zero length")
     d /= norm[:, None]
+    return p, d
+
+
+def _through_thin_lens(lens: Lens, p, d, st: _RayState) -> tuple[np.ndarray, np.ndarray]:
+    """The ideal lens / pinhole at z = 0: positions on its plane and the new directions."""
+    alive, n_rays = st.alive, len(p)
+    zl = 0.0
+    t = np.where(alive, (zl - p[:, 2]) / np.where(alive, d[:, 2], 1.0), 0.0)
+    hitp = p + d * t[:, None]
+    _check_stop(lens, p, hitp, d, alive, st.clipped)
+    st.opl += np.where(alive, t, 0.0)
+    if lens.kind == "ideal":
+        f = lens.focal_length_mm
+        tgt = np.stack([f * d[:, 0] / np.where(alive, d[:, 2], 1.0),
+                        f * d[:, 1] / np.where(alive, d[:, 2], 1.0), np.full(n_rays, zl + f)], axis=1)
+        dn = tgt - hitp
+        dn /= np.linalg.norm(dn, axis=1, keepdims=True)
+        d = np.where(alive[:, None], dn, d)
+    p = np.where(alive[:, None], hitp, p)
+    if lens.stop.z_mm > zl:
+        _check_stop(lens, p, p, d, alive, st.clipped, final=True)
+    return p, d
+
+
+def _through_surface(lens: Lens, s: Surface, wavelength_nm: float, p, d, st: _RayState) -> None:
+    """Intersect, check aperture and stop, refract (or diffract) and weight the live rays at ``s``, in place."""
     n_rays = len(p)
-    alive = d[:, 2] > 0
-    clipped = ~alive
-    tir = np.zeros(n_rays, dtype=bool)
-    weight = np.ones(n_rays)
-    opl = np.zeros(n_rays)
-    stray = np.zeros(n_rays, dtype=bool)
-
-    if lens.kind in ("ideal", "pinhole"):
-        zl = 0.0
-        t = np.where(alive, (zl - p[:, 2]) / np.where(alive, d[:, 2], 1.0), 0.0)
-        hitp = p + d * t[:, None]
-        _check_stop(lens, p, hitp, d, alive, clipped)
-        opl += np.where(alive, t, 0.0)
-        if lens.kind == "ideal":
-            f = lens.focal_length_mm
-            tgt = np.stack([f * d[:, 0] / np.where(alive, d[:, 2], 1.0),
-                            f * d[:, 1] / np.where(alive, d[:, 2], 1.0), np.full(n_rays, zl + f)], axis=1)
-            dn = tgt - hitp
-            dn /= np.linalg.norm(dn, axis=1, keepdims=True)
-            d = np.where(alive[:, None], dn, d)
-        p = np.where(alive[:, None], hitp, p)
-        if lens.stop.z_mm > zl:
-            _check_stop(lens, p, p, d, alive, clipped, final=True)
-        weight = np.where(alive, weight, 0.0)
-        return TraceResult(p, d, weight, alive, tir, clipped, opl, 1.0, stray)
-
-    for s in lens.surfaces:
-        n1 = s.material_before.n(wavelength_nm)
-        n2 = s.material_after.n(wavelength_nm)
-        idx = np.nonzero(alive)[0]
-        if idx.size == 0:
-            continue
-        if idx.size == n_rays:
-            idx = slice(None)  # all alive: views instead of gathers
-        ps, ds = p[idx], d[idx]
-        t, hit, h1 = intersect_surface(s, ps, ds)
-        q = ps + ds * t[:, None]
-        r = np.hypot(q[:, 0], q[:, 1])
-        ok = hit & (r <= s.semi_aperture_mm * (1 + 1e-12))
-        # the stop on the segment towards this surface
-        a_sub = ok.copy()
-        c_sub = np.zeros_like(ok)
-        _check_stop(lens, ps, q, ds, a_sub, c_sub)
-        ok &= a_sub
-        # refraction about the unit normal (oriented +z)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sr = np.where(r > 0, h1 / np.where(r > 0, r, 1.0), 0.0)
-        g = 1.0 / np.sqrt(1.0 + h1 * h1)
-        nrm = np.stack([-sr * q[:, 0] * g, -sr * q[:, 1] * g, g], axis=1)
-        if hasattr(s.geometry, "kick"):
-            dn, tir_s, cos_i, cos_t = _diffract(s.geometry, q, ds, n1, n2, wavelength_nm)
-        else:
-            dn, tir_s, cos_i, cos_t = refract(ds, nrm, n1 / n2)
-        Rs, Rp, Ts, Tp = fresnel_coefficients(n1, n2, cos_i, np.where(tir_s, 1.0, cos_t))
-        T = np.where(tir_s, 0.0, 0.5 * (Ts + Tp))
-        if hasattr(s.geometry, "efficiency"):
-            T = T * s.geometry.efficiency(wavelength_nm)
-        tir_s &= ok
-        live = ok & ~tir_s
-        # write back
-        opl[idx] += np.where(ok, n1 * t, 0.0)
-        p[idx] = np.where(ok[:, None], q, ps)
-        d[idx] = np.where(ok[:, None], dn, ds)
-        weight[idx] *= np.where(live, T, 0.0)
-        tir[idx] |= tir_s
-        clipped[idx] |= ~ok
-        if hasattr(s.geometry, "is_optical"):
-            stray[idx] |= ok & ~s.geometry.is_optical(r)
-        alive[idx] = live
-        if hasattr(s.geometry, "breakpoints_mm"):
-            _folded_reinteractions(s, n1, n2, p, d, weight, alive, clipped, stray, opl)
-    # a stop on or behind the last vertex plane: rays leave a surface that sags toward the scene (z <
-    # vertex) before they cross it, so no segment above met it (>=: a stop exactly at the vertex plane)
-    if lens.stop.z_mm >= lens.last_vertex_z_mm:
-        _check_stop(lens, p, p, d, alive, clipped, final=True)
-    weight = np.where(alive, weight, 0.0)
-    n_out = lens.surfaces[-1].material_after.n(wavelength_nm)
-    return TraceResult(p, d, weight, alive, tir, clipped, opl, float(n_out), stray)
+    n1 = s.material_before.n(wavelength_nm)
+    n2 = s.material_after.n(wavelength_nm)
+    idx = np.nonzero(st.alive)[0]
+    if idx.size == 0:
+        return
+    if idx.size == n_rays:
+        idx = slice(None)  # all alive: views instead of gathers
+    ps, ds = p[idx], d[idx]
+    t, hit, h1 = intersect_surface(s, ps, ds)
+    q = ps + ds * t[:, None]
+    r = np.hypot(q[:, 0], q[:, 1])
+    ok = hit & (r <= s.semi_aperture_mm * (1 + 1e-12))
+    # the stop on the segment towards this surface
+    a_sub = ok.copy()
+    c_sub = np.zeros_like(ok)
+    _check_stop(lens, ps, q, ds, a_sub, c_sub)
+    ok &= a_sub
+    # refraction about the unit normal (oriented +z)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sr = np.where(r > 0, h1 / np.where(r > 0, r, 1.0), 0.0)
+    g = 1.0 / np.sqrt(1.0 + h1 * h1)
+    nrm = np.stack([-sr * q[:, 0] * g, -sr * q[:, 1] * g, g], axis=1)
+    if hasattr(s.geometry, "kick"):
+        dn, tir_s, cos_i, cos_t = _diffract(s.geometry, q, ds, n1, n2, wavelength_nm)
+    else:
+        dn, tir_s, cos_i, cos_t = refract(ds, nrm, n1 / n2)
+    Rs, Rp, Ts, Tp = fresnel_coefficients(n1, n2, cos_i, np.where(tir_s, 1.0, cos_t))
+    T = np.where(tir_s, 0.0, 0.5 * (Ts + Tp))
+    if hasattr(s.geometry, "efficiency"):
+        T = T * s.geometry.efficiency(wavelength_nm)
+    tir_s &= ok
+    live = ok & ~tir_s
+    # write back
+    st.opl[idx] += np.where(ok, n1 * t, 0.0)
+    p[idx] = np.where(ok[:, None], q, ps)
+    d[idx] = np.where(ok[:, None], dn, ds)
+    st.weight[idx] *= np.where(live, T, 0.0)
+    st.tir[idx] |= tir_s
+    st.clipped[idx] |= ~ok
+    if hasattr(s.geometry, "is_optical"):
+        st.stray[idx] |= ok & ~s.geometry.is_optical(r)
+    st.alive[idx] = live
+    if hasattr(s.geometry, "breakpoints_mm"):
+        _folded_reinteractions(s, n1, n2, p, d, st.weight, st.alive, st.clipped, st.stray, st.opl)
