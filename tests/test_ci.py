@@ -28,11 +28,19 @@ def test_ci_check_fails_without_a_jit_variant(tmp_path):
     assert "libllvm19" in r.stderr  # and says what to install
 
 
-def test_ci_check_passes_here(tmp_path):
-    """This machine has the JIT variant, Ray, optiland and chromium (the check is not always-failing)."""
+def test_ci_check_names_exactly_what_is_missing(tmp_path, mono_variant):
+    """``doctor --ci`` fails only for what this machine lacks (here, usually nothing: rc 0)."""
+    import importlib.util
+    import shutil
+
+    missing = [m for m in ("ray", "optiland") if importlib.util.find_spec(m) is None]
+    missing += [] if shutil.which("chromium") or shutil.which("chromium-browser") else ["chromium"]
+    missing += [] if mono_variant.startswith(("llvm_", "cuda_")) else ["no JIT"]
     r = subprocess.run([sys.executable, "-m", "simcapture", "doctor", "--brief", "--ci"],
                        env=_env(tmp_path), capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stdout + r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("simcapture doctor --ci: error:")]
+    assert (r.returncode != 0) == bool(missing), r.stdout + r.stderr
+    assert len(errors) == len(missing) and all(any(m in e for e in errors) for m in missing), errors
 
 
 def test_ci_run_goes_through_the_strict_check():
