@@ -83,12 +83,7 @@ def test_band_skipping_drops_bands_without_emission_or_sensitivity(mono_variant,
     assert len(rec["bands"]["per_band"]) == len(kept)  # only kept bands were rendered
 
 
-def test_second_band_reuses_the_compiled_kernel(mono_variant, tmp_path):
-    import drjit as dr
-    import mitsuba as mi
-
-    if not dr.is_jit_v(mi.Float):
-        pytest.skip("kernel caching is a JIT property")
+def test_second_band_reuses_the_compiled_kernel(jit_variant, tmp_path):
     from simcapture.render.session import CaptureSession
 
     sess = CaptureSession("scenes/lcd.xml", {**SMALL, "resolution": "32x24"})
@@ -100,15 +95,16 @@ def test_second_band_reuses_the_compiled_kernel(mono_variant, tmp_path):
 
 
 def test_mc_error_follows_inverse_sqrt_spp(ideal_session, tmp_path):
-    lo = ideal_session.capture(None, tmp_path / "lo", seed=3, overrides={"spp": 8, "batches": 4})
-    hi = ideal_session.capture(None, tmp_path / "hi", seed=3, overrides={"spp": 128, "batches": 4})
-    ratio = lo["mc_rel_error"] / hi["mc_rel_error"]
-    assert ratio == pytest.approx(4.0, rel=0.3)  # sqrt(128 / 8)
+    lo = ideal_session.capture(None, tmp_path / "lo", seed=3, overrides={"spp": 16, "batches": 16})
+    hi = ideal_session.capture(None, tmp_path / "hi", seed=3, overrides={"spp": 256, "batches": 16})
+    # the exponent of err ∝ spp^-α: 0.5 for independent samples. With K = 16 batches over 896 lit pixels
+    # α scatters by ±0.01 between seeds (8 seeds: 0.489-0.508), so ±0.04 in α (±12 % in the ratio, was ±30 %)
+    # holds for Monte Carlo and fails for correlated batches or a wrong √K
+    alpha = math.log(lo["mc_rel_error"] / hi["mc_rel_error"]) / math.log(256 / 16)
+    assert alpha == pytest.approx(0.5, abs=0.04), alpha
 
 
 def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, monkeypatch):
-    from simcapture.render import session as S
-
     real = io.write_png
     calls = {"n": 0}
 
@@ -129,7 +125,6 @@ def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, mo
     for n in names:  # what was written is whole
         if n.endswith(".exr"):
             io.read_exr(tmp_path / n)
-    assert S is not None
 
 
 def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path):
@@ -140,7 +135,9 @@ def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path
         assert k in on_disk
     assert on_disk["versions"]["mitsuba"] == "3.9.1"
     assert on_disk["params"]["exposure_s"] > 0 and on_disk["params"]["lens"] == "ideal"
-    assert all(b["time_s"] > 0 for b in on_disk["bands"]["per_band"])
+    # the timings are nested intervals of one clock: bands within the render, render within the total
+    t = on_disk["times_s"]
+    assert sum(b["time_s"] for b in on_disk["bands"]["per_band"]) + t["gt"] <= t["render"] <= t["total"]
     for f in ("capture_raw.exr", "capture_rgb.exr", "gt_rgb.exr", "capture.png", "gt.png"):
         assert (tmp_path / f).is_file()
     raw = io.read_exr(tmp_path / "capture_raw.exr")["raw"]
@@ -219,10 +216,16 @@ def _cli(capsys, *args):
     (["-D", "resolution=0x10"], "'resolution'"),
     (["-D", "exposure=0"], "'exposure'"),
     (["-D", "image=skimage:no_such_sample"], "no sample image"),
+    (["-D", "spp"], "expected name=value"),
+    (["-D", "=8"], "empty parameter name"),
+    (["-D", " =8"], "empty parameter name"),
+    (["--method", "fast", "-D", "spp=0"], "'spp'"),
 ])
-def test_cli_one_line_errors(capsys, mono_variant, args, match):
-    rc, err = _cli(capsys, *args, "--out", "/tmp/simcapture-test-unused")
+def test_cli_one_line_errors(capsys, mono_variant, tmp_path, args, match):
+    out = tmp_path / "out"
+    rc, err = _cli(capsys, *args, "--out", str(out))
     assert rc == 2 and err.startswith("simcapture.render: error:") and match in err
+    assert not out.exists() or not any(out.iterdir())  # a bad argument writes nothing
 
 
 def test_cli_unreadable_image_and_unwritable_output(capsys, mono_variant, tmp_path):
@@ -289,9 +292,11 @@ def test_noise_off_gives_the_expected_raw(mono_variant, tmp_path):
         resolve_params("scenes/lcd.xml", {"noise": "shot,gremlins"})
 
 
-def test_scalar_fallback_renders_the_same_irradiance(mono_variant, tmp_path):
+def test_scalar_fallback_renders_the_same_irradiance(jit_variant, tmp_path):
     """scalar_rgb (no JIT: mi.render per film, Python integrator per ray) vs the JIT variant."""
     import mitsuba as mi
+
+    mono_variant = jit_variant  # never scalar_rgb itself: the comparison would be with itself
 
     from simcapture.render.session import CaptureSession
 
@@ -480,3 +485,35 @@ def test_gt_scale_is_measured_on_the_display_when_it_misses_the_film_centre(mono
     assert x0 == pytest.approx(m * want_x, rel=0.02) and y0 == pytest.approx(m * want_y, rel=0.02)
     assert x0 > 5.0 and y0 > 3.0  # well away from the film centre, which the panel does not cover
     assert s["ratio"] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_cli_method_fast_writes_a_capture(capsys, mono_variant, tmp_path):
+    """``--method fast`` through the CLI: the PSF path's capture, its record says so."""
+    rc, err = _cli(capsys, "--method", "fast", "--preview", "-D", "resolution=24x16", "--out", str(tmp_path))
+    assert rc == 0, err
+    rec = io.read_json(tmp_path / "capture.json")
+    assert rec["method"] == "fast" and rec["mc_rel_error"] is None  # no Monte Carlo in the fast path
+    raw = io.read_exr(tmp_path / "capture_raw.exr")["raw"]
+    assert raw.shape == (16, 24) and raw.max() > 512 + 100  # the display's light reached the film
+
+
+@pytest.mark.parametrize("bands", ["520:580:2", "550:560:1"])
+def test_narrow_band_capture_skips_the_colour_matrix_with_a_warning(capsys, mono_variant, tmp_path, bands):
+    """Fewer than three independent band responses: raw and bands.exr are written, the colour matrix is
+    skipped with a ColourMatrixWarning, capture_rgb/gt_rgb are white-balanced camera RGB."""
+    from simcapture.camera.isp import ColourMatrixWarning
+    from simcapture.render.__main__ import main
+
+    with pytest.warns(ColourMatrixWarning, match="colour matrix skipped"):
+        rc = main(["scenes/lcd_ideal.xml", "--no-progress", "--preview", "--save-bands", "-D", f"bands={bands}",
+                   "-D", "resolution=24x16", "--out", str(tmp_path)])
+    assert rc == 0, capsys.readouterr().err
+    rec = io.read_json(tmp_path / "capture.json")
+    n = int(bands.split(":")[2])
+    assert len([k for k in io.read_exr(tmp_path / "bands.exr") if k.startswith("E_")]) == n
+    assert io.read_exr(tmp_path / "capture_raw.exr")["raw"].shape == (16, 24)
+    assert rec["isp"]["colour_matrix"] is None and rec["isp"]["output"] == "camera_rgb"
+    assert f"rank {min(n, 2)} < 3" in rec["isp"]["colour_matrix_skipped"]
+    rgb = io.read_exr(tmp_path / "capture_rgb.exr")["RGB"]
+    gt = io.read_exr(tmp_path / "gt_rgb.exr")["RGB"]
+    assert np.all(np.isfinite(rgb)) and np.all(np.isfinite(gt)) and gt.mean() > 0
