@@ -1,8 +1,9 @@
 """PSF maps: PSFs sampled along the field radius, their files, and the blur they describe.
 
 A thin-plate lens is (nearly) rotationally symmetric, so its spatially varying PSF is described by
-PSFs sampled at a few field radii along the **+x axis** from the optical centre. A PSF at azimuth θ is
-the +x PSF rotated by θ; in the polar ring patches of :mod:`recon.baselines.rings` (rows = radius,
+PSFs sampled at a few field radii along the **+x axis** from the optical centre. A PSF at azimuth θ
+(measured from +x toward +y, i.e. toward increasing rows) is the +x PSF rotated by θ about its centre
+pixel (:func:`rotate_psf`); in the polar ring patches of :mod:`recon.baselines.rings` (rows = radius,
 columns = arc length) every PSF of a ring is therefore the same: the +x PSF with its x axis along the
 rows (``psf.T``).
 
@@ -14,6 +15,13 @@ Files (the reconstruction side of the interface; ``simcapture.psf`` can write th
                            each channel summing to 1
 
 Pixel coordinates: x = column, y = row, pixel centres at integers.
+
+Azimuth sampling (:meth:`PSFMap.pieces`). The blur at a pixel of field radius r and azimuth θ is
+modelled as the PSFs at the neighbouring sampled radii r_k and azimuths θ_j = 2πj/n, blended
+bilinearly in (r, θ) (the "interpolated PSF" model of Nagy & O'Leary 1998, in polar coordinates).
+``n`` is chosen per map (:meth:`PSFMap.n_azimuths`) from the PSFs' moments: 1 when every PSF is
+rotationally symmetric, else a multiple of 4 whose angular step moves the PSFs' anisotropic
+features by about 2 px, capped at 32 (so 0°, 90°, 180° and 270° are always sampled exactly).
 
 The synthetic "thin-plate-like" PSF (:class:`ThinPlateLikePSF`) mimics the measured shape of the
 paper's deep-Fresnel lenses: a sharp peak from the central f/5.4 zone on a wide, almost constant
@@ -38,6 +46,9 @@ __all__ = [
     "write_psf_map",
     "read_psf_map",
     "apply_psf_map",
+    "rotate_psf",
+    "angular_weights",
+    "anisotropy_px",
     "PSF_DIR",
 ]
 
@@ -101,10 +112,75 @@ class PSFMap:
             w[k] = np.where(j == k, 1.0 - t, 0.0) + np.where(j + 1 == k, t, 0.0)
         return w
 
-    def psf_at(self, radius_px: float) -> np.ndarray:
-        """The PSF (C, h, w) interpolated at one field radius (along +x)."""
+    def psf_at(self, radius_px: float, azimuth_rad: float = 0.0) -> np.ndarray:
+        """The PSF (C, h, w) interpolated at one field radius, rotated to ``azimuth_rad`` (0: +x)."""
         w = self.weights(np.asarray(radius_px))
-        return np.tensordot(w, self.psfs, axes=(0, 0))
+        p = np.tensordot(w, self.psfs, axes=(0, 0))
+        return rotate_psf(p, azimuth_rad) if azimuth_rad % (2 * np.pi) else p
+
+    def azimuth_grid(self, shape: tuple[int, int]) -> np.ndarray:
+        """Azimuth (rad, in [0, 2π), from +x toward +y) of every pixel of an image of ``shape``."""
+        H, W = shape
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+        return np.mod(np.arctan2(yy - self.centre_xy_px[1], xx - self.centre_xy_px[0]), 2 * np.pi)
+
+    def _cache(self) -> dict:
+        c = self.__dict__.get("_rot_cache")
+        if c is None:
+            c = {}
+            object.__setattr__(self, "_rot_cache", c)
+        return c
+
+    def n_azimuths(self, step_px: float = 2.0, max_n: int = 32) -> int:
+        """Azimuth samples the map needs (see the module notes): 1 for rotationally symmetric PSFs
+        (:func:`anisotropy_px` <= 0.05 px), else the multiple of 4 (4 ... ``max_n``) whose angular
+        step moves the PSF's anisotropic features (at :func:`anisotropy_px` ρ from its centre) by
+        at most ``step_px``: ``n = 4 ceil(2πρ / (4 step_px))``."""
+        key = ("n_az", step_px, max_n)
+        c = self._cache()
+        if key not in c:
+            c[key] = _n_azimuths(self.psfs, step_px, max_n)
+        return c[key]
+
+    def rotated(self, k: int, j: int, n: int) -> np.ndarray:
+        """PSF ``k`` rotated to azimuth ``2πj/n`` (cached)."""
+        if n == 1 or j % n == 0:
+            return self.psfs[k]
+        key = (k, j % n, n)
+        c = self._cache()
+        if key not in c:
+            c[key] = rotate_psf(self.psfs[k], 2 * np.pi * j / n)
+        return c[key]
+
+    def pieces(self, shape: tuple[int, int], n_azimuths: int | None = None):
+        """The blur model of an (H, W) image as ``[(weight (H, W), psf (C, s, s)), ...]``: the
+        bilinear (radius, azimuth) weights of every sampled PSF and its rotated copy; weights sum to
+        1 at every pixel. ``n_azimuths`` None: :meth:`n_azimuths`."""
+        n = self.n_azimuths() if n_azimuths is None else int(n_azimuths)
+        if n < 1:
+            raise ValueError(f"n_azimuths must be >= 1, got {n}")
+        wr = self.weights(self.radius_grid(shape))
+        wa = angular_weights(self.azimuth_grid(shape), n)
+        out = []
+        for k in range(len(self.field_radius_px)):
+            if not np.any(wr[k] > 0):
+                continue
+            for j in range(n):
+                w = wr[k] * wa[j]
+                if np.any(w > 0):
+                    out.append((w, self.rotated(k, j, n)))
+        return out
+
+    def support_radius_px(self, energy: float = 0.9) -> float:
+        """Largest (over PSFs and channels) radius around the centre pixel holding ``energy`` of |psf|."""
+        h, w = self.psfs.shape[-2:]
+        yy, xx = np.mgrid[0:h, 0:w]
+        r = np.hypot(xx - w // 2, yy - h // 2).ravel()
+        order = np.argsort(r, kind="stable")
+        a = np.abs(self.psfs).reshape(-1, h * w)[:, order]
+        cs = np.cumsum(a, axis=1) / a.sum(axis=1, keepdims=True)
+        idx = np.minimum((cs < energy).sum(axis=1), h * w - 1)
+        return float(r[order][idx].max())
 
     def radius_grid(self, shape: tuple[int, int]) -> np.ndarray:
         """Field radius (px) of every pixel of an image of ``shape`` (H, W)."""
@@ -146,6 +222,82 @@ class ThinPlateLikePSF:
             raise ValueError("ThinPlateLikePSF: peak weights must lie in (0, 1]")
         if self.size_px < 3:
             raise ValueError(f"ThinPlateLikePSF: size_px must be >= 3, got {self.size_px}")
+
+
+def rotate_psf(psf: np.ndarray, theta_rad: float) -> np.ndarray:
+    """``psf`` (C, h, w) rotated by ``theta_rad`` (from +x toward +y) about its centre pixel
+    (h//2, w//2), by cubic-spline resampling onto a square (s, s), s = max(h, w), same centre
+    convention. Multiples of 90° are exact (the spline interpolates its nodes); energy rotated past
+    the square's corners is lost and each channel is rescaled to its original sum (negative lobes of
+    a colour-corrected PSF are kept)."""
+    from scipy import ndimage
+
+    p = np.asarray(psf, dtype=np.float64)
+    C, h, w = p.shape
+    s = max(h, w)
+    c = s // 2
+    t = float(theta_rad)
+    ct, st = np.cos(t), np.sin(t)
+    yy, xx = np.mgrid[0:s, 0:s].astype(np.float64) - c
+    # output (x', y') samples the input at R(-θ)(x', y')
+    xs = ct * xx + st * yy
+    ys = -st * xx + ct * yy
+    q4 = int(round(t / (np.pi / 2)))
+    if abs(t - q4 * np.pi / 2) < 1e-12:        # exact quarter turn: snap (no round-off at the nodes)
+        xs, ys = np.rint(xs), np.rint(ys)
+    coords = np.stack([ys + h // 2, xs + w // 2])
+    out = np.stack([ndimage.map_coordinates(ch, coords, order=3, mode="constant", cval=0.0) for ch in p])
+    sums, new = p.sum(axis=(1, 2)), out.sum(axis=(1, 2))
+    return out * (sums / np.where(new != 0, new, 1.0))[:, None, None]
+
+
+def angular_weights(theta: np.ndarray, n: int) -> np.ndarray:
+    """Periodic linear-interpolation weights (n,) + theta.shape of the azimuths 2πj/n at ``theta``."""
+    theta = np.asarray(theta, dtype=np.float64)
+    if n == 1:
+        return np.ones((1,) + theta.shape)
+    u = np.mod(theta, 2 * np.pi) / (2 * np.pi / n)
+    j0 = np.floor(u).astype(int) % n
+    f = u - np.floor(u)
+    w = np.zeros((n,) + theta.shape)
+    for j in range(n):
+        w[j] = np.where(j0 == j, 1.0 - f, 0.0) + np.where((j0 + 1) % n == j, f, 0.0)
+    return w
+
+
+def anisotropy_px(psf: np.ndarray) -> float:
+    """How far ``psf`` (C, h, w) is from rotational symmetry about its centre pixel, in px: the
+    largest (over channels) centroid offset plus the anisotropic second-moment length
+    ``sqrt(λ_max - λ_min)`` of its covariance (0 for a rotationally symmetric PSF; moments average
+    out Monte Carlo noise that a pixelwise comparison would count)."""
+    p = np.asarray(psf, dtype=np.float64)
+    h, w = p.shape[-2:]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    xx -= w // 2
+    yy -= h // 2
+    worst = 0.0
+    for ch in p:
+        s = ch.sum()
+        cx, cy = (ch * xx).sum() / s, (ch * yy).sum() / s
+        sxx, syy = (ch * (xx - cx) ** 2).sum() / s, (ch * (yy - cy) ** 2).sum() / s
+        sxy = (ch * (xx - cx) * (yy - cy)).sum() / s
+        lam = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]))
+        worst = max(worst, float(np.hypot(cx, cy) + np.sqrt(max(lam[1] - lam[0], 0.0))))
+    return worst
+
+
+def _n_azimuths(psfs: np.ndarray, step_px: float, max_n: int) -> int:
+    rho = max(anisotropy_px(p) for p in psfs)
+    if rho <= 0.05:
+        return 1
+    n = 4 * int(np.ceil(2 * np.pi * rho / (4 * step_px)))
+    return int(min(max(n, 4), max(4, 4 * (max_n // 4))))
+
+
+def _square(p: np.ndarray) -> np.ndarray:
+    """``p`` (C, h, w) on the (s, s) grid of :func:`rotate_psf` (rotation by 0)."""
+    h, w = p.shape[-2:]
+    return p if h == w else rotate_psf(p, 0.0)
 
 
 def _disc(radius_px: float, size: int, supersample: int = 8) -> np.ndarray:
@@ -239,12 +391,13 @@ def read_psf_map(root: str | Path) -> PSFMap:
     return PSFMap(tuple(meta["centre_xy_px"]), np.asarray(meta["field_radius_px"]), np.stack(psfs))
 
 
-def apply_psf_map(image: np.ndarray, psf_map: PSFMap, mode: str = "reflect") -> np.ndarray:
+def apply_psf_map(image: np.ndarray, psf_map: PSFMap, mode: str = "reflect",
+                  n_azimuths: int | None = None) -> np.ndarray:
     """Spatially varying blur of ``image`` (H, W, C) by ``psf_map``.
 
-    Model: ``y(x) = Σ_k a_k(r(x)) (p_k * i)(x)``, the image blurred by each sampled PSF and the results
-    interpolated linearly in field radius (the "interpolated PSF" model of Nagy & O'Leary 1998). Rotated
-    off-axis PSFs are ignored here (exact for the rotationally symmetric synthetic PSF).
+    Model: ``y(x) = Σ_kj a_kj(r(x), θ(x)) (p_kj * i)(x)``, the image blurred by each sampled PSF
+    rotated to each sampled azimuth, the results interpolated bilinearly in (r, θ)
+    (:meth:`PSFMap.pieces`; one azimuth for rotationally symmetric PSFs such as the synthetic one).
     ``mode`` is the boundary handling of :func:`scipy.ndimage.convolve`.
     """
     from scipy import ndimage
@@ -252,12 +405,9 @@ def apply_psf_map(image: np.ndarray, psf_map: PSFMap, mode: str = "reflect") -> 
     img = np.asarray(image, dtype=np.float64)
     if img.ndim != 3 or img.shape[2] != psf_map.n_channels:
         raise ValueError(f"apply_psf_map: image must be (H, W, {psf_map.n_channels}), got {img.shape}")
-    w = psf_map.weights(psf_map.radius_grid(img.shape[:2]))
     out = np.zeros_like(img)
-    for k, psf in enumerate(psf_map.psfs):
-        if not np.any(w[k] > 0):
-            continue
+    for w, psf in psf_map.pieces(img.shape[:2], n_azimuths):
         for c in range(img.shape[2]):
             # ndimage.convolve centres an (h, w) kernel at (h//2, w//2): the PSF convention here.
-            out[..., c] += w[k] * ndimage.convolve(img[..., c], psf[c], mode=mode)
+            out[..., c] += w * ndimage.convolve(img[..., c], psf[c], mode=mode)
     return out

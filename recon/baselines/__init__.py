@@ -12,12 +12,12 @@ import torch
 
 from ..psfmap import PSFMap
 from .rings import RingLayout, blend_tiles, process_rings, ring_layout, unwrap_ring, wrap_ring
-from .tv import TVResult, tv_deconvolve, tv_objective
+from .tv import TVResult, tv_deconvolve, tv_objective, tv_psf_map
 from .wiener import (WienerDeconvolution, fit_wiener_gamma, psf2otf, wiener_deconvolve, wiener_psf_map,
                      wiener_tiles)
 
 __all__ = ["psf2otf", "wiener_deconvolve", "WienerDeconvolution", "wiener_psf_map", "wiener_tiles",
-           "fit_wiener_gamma", "tv_deconvolve", "tv_objective", "TVResult", "RingLayout", "ring_layout",
+           "fit_wiener_gamma", "tv_deconvolve", "tv_psf_map", "tv_objective", "TVResult", "RingLayout", "ring_layout",
            "process_rings", "unwrap_ring", "wrap_ring", "blend_tiles", "ring_psfs", "wiener_rings", "tv_rings"]
 
 

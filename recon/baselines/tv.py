@@ -37,7 +37,7 @@ import torch
 
 from .wiener import _check, crop_image, pad_image, psf2otf
 
-__all__ = ["TVResult", "tv_objective", "tv_deconvolve"]
+__all__ = ["TVResult", "tv_objective", "tv_deconvolve", "tv_psf_map"]
 
 
 @dataclass
@@ -207,3 +207,28 @@ def tv_deconvolve(image, psf, mu: float = 2000.0, beta: float = 1.0, gamma: floa
                 u1, u2 = u1 * 2.0, u2 * 2.0
     res.image = crop_image(x, pad).to(image.dtype)
     return res
+
+
+def tv_psf_map(image, psf_map, radius_px: float | None = None, n_azimuths: int | None = None,
+               **tv_kwargs) -> torch.Tensor:
+    """Global cross-channel TV with the PSF at one field radius (default: half the corner radius),
+    honouring its rotation: one TV solve per sampled azimuth θ_j with the PSF rotated to θ_j, the
+    results blended with the periodic angular weights of :meth:`recon.psfmap.PSFMap.pieces`. For a
+    rotationally symmetric map (``n_azimuths() == 1``) this is one plain :func:`tv_deconvolve`.
+    ``image`` (C, H, W); keyword arguments as :func:`tv_deconvolve`."""
+    from ..psfmap import angular_weights
+
+    image, _ = _check(image, psf_map.psfs[0])
+    H, W = image.shape[-2:]
+    if radius_px is None:
+        cx, cy = psf_map.centre_xy_px
+        radius_px = 0.5 * max(math.hypot(x - cx, y - cy) for x in (0, W - 1) for y in (0, H - 1))
+    n = psf_map.n_azimuths() if n_azimuths is None else int(n_azimuths)
+    if n == 1:
+        return tv_deconvolve(image, torch.as_tensor(psf_map.psf_at(radius_px)), **tv_kwargs).image
+    wa = torch.as_tensor(angular_weights(psf_map.azimuth_grid((H, W)), n), dtype=image.dtype)
+    out = torch.zeros_like(image)
+    for j in range(n):
+        psf = torch.as_tensor(psf_map.psf_at(radius_px, 2 * math.pi * j / n))
+        out += wa[j] * tv_deconvolve(image, psf, **tv_kwargs).image
+    return out

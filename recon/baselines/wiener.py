@@ -147,42 +147,73 @@ class WienerDeconvolution(nn.Module):
         return wiener_deconvolve(x, self.psf.to(x.dtype), g.to(x.dtype), pad_mode=self.pad_mode)
 
 
-def wiener_psf_map(image, psf_map: PSFMap, gamma=1e-3, pad_mode: str = "reflect") -> torch.Tensor:
-    """Spatially varying Wiener: deconvolve the whole image with each sampled PSF and blend the
-    results with the PSF map's radial interpolation weights (per-pixel, seam-free)."""
+def wiener_psf_map(image, psf_map: PSFMap, gamma=1e-3, pad_mode: str = "reflect",
+                   n_azimuths: int | None = None, pad_px: int | None = None) -> torch.Tensor:
+    """Spatially varying Wiener: deconvolve the whole image with every sampled PSF rotated to every
+    sampled azimuth and blend the results with the map's bilinear (radius, azimuth) weights
+    (:meth:`recon.psfmap.PSFMap.pieces`: per pixel, seam-free; one azimuth for rotationally
+    symmetric PSFs).
+
+    ``gamma``: a scalar, a per-channel (C,) tensor, or a list of scalars; a list returns a stack
+    (G, ..., C, H, W), one estimate per γ, for the price of one image FFT and one OTF per PSF
+    (what :func:`fit_wiener_gamma` uses). ``pad_px`` default: half the PSF size + 1 (the blur's
+    reach), reflect-padded.
+    """
     image, _ = _check(image, psf_map.psfs[0])
-    w = torch.as_tensor(psf_map.weights(psf_map.radius_grid(tuple(image.shape[-2:]))), dtype=image.dtype)
-    out = torch.zeros_like(image)
-    for k, psf in enumerate(psf_map.psfs):
-        if (w[k] > 0).any():
-            out = out + w[k] * wiener_deconvolve(image, torch.as_tensor(psf), gamma, pad_mode=pad_mode)
-    return out
+    many = isinstance(gamma, (list, tuple))
+    gammas = list(gamma) if many else [gamma]
+    gs = []
+    for g in gammas:
+        g = torch.as_tensor(g, dtype=image.dtype)
+        if (g < 0).any() or not torch.isfinite(g).all():
+            raise ValueError(f"gamma must be finite and >= 0, got {gamma}")
+        gs.append(g[:, None, None] if g.ndim == 1 else g)
+    pieces = psf_map.pieces(tuple(image.shape[-2:]), n_azimuths)
+    s = max(max(p.shape[-2:]) for _, p in pieces)
+    pad = (0, 0) if pad_mode == "wrap" else ((pad_px if pad_px is not None else s // 2 + 1),) * 2
+    xp = pad_image(image, pad, pad_mode)
+    Y = torch.fft.fft2(xp)
+    out = image.new_zeros((len(gs),) + tuple(image.shape))
+    for w, psf in pieces:
+        Hf = psf2otf(torch.as_tensor(psf, dtype=image.dtype), xp.shape[-2:])
+        num, H2 = torch.conj(Hf) * Y, Hf.real**2 + Hf.imag**2
+        wt = torch.as_tensor(w, dtype=image.dtype)
+        for i, g in enumerate(gs):
+            out[i] += wt * crop_image(torch.fft.ifft2(num / (H2 + g)).real, pad)
+    return out if many else out[0]
 
 
 def wiener_tiles(image, psf_map: PSFMap, gamma=1e-3, tile_px: int = 64, overlap_px: int = 16) -> torch.Tensor:
     """Per-tile Wiener: each overlapping square tile is deconvolved with the PSF at its centre's
-    field radius; tiles are blended with separable raised-cosine windows (partition of unity)."""
+    field radius, rotated to its centre's azimuth; tiles are blended with separable raised-cosine
+    windows (partition of unity)."""
     from .rings import blend_tiles
 
     image, _ = _check(image, psf_map.psfs[0])
     cx, cy = psf_map.centre_xy_px
+    rotate = psf_map.n_azimuths() > 1
 
     def process(tile: torch.Tensor, y0: int, x0: int) -> torch.Tensor:
         h, w = tile.shape[-2:]
-        r = math.hypot(x0 + (w - 1) / 2 - cx, y0 + (h - 1) / 2 - cy)
-        return wiener_deconvolve(tile, torch.as_tensor(psf_map.psf_at(r)), gamma)
+        dx, dy = x0 + (w - 1) / 2 - cx, y0 + (h - 1) / 2 - cy
+        theta = math.atan2(dy, dx) if rotate else 0.0
+        return wiener_deconvolve(tile, torch.as_tensor(psf_map.psf_at(math.hypot(dx, dy), theta)), gamma)
 
     return blend_tiles(image, process, tile_px=tile_px, overlap_px=overlap_px)
 
 
-def fit_wiener_gamma(captures, gts, deconvolve, gammas=None) -> tuple[float, dict]:
+def fit_wiener_gamma(captures, gts, deconvolve, gammas=None, batched: bool = False) -> tuple[float, dict]:
     """Pick γ by grid search on (capture, gt) pairs: the γ of lowest total MSE.
 
-    ``deconvolve(capture, gamma) -> estimate``; arrays (C, H, W) tensors. Returns (γ, {γ: mse}).
+    ``deconvolve(capture, gamma) -> estimate``; arrays (C, H, W) tensors. With ``batched=True``
+    ``deconvolve(capture, [γ, ...])`` returns all estimates at once (G, C, H, W) (e.g.
+    :func:`wiener_psf_map`). Returns (γ, {γ: mse}).
     """
-    gammas = list(gammas if gammas is not None else np.logspace(-5, -0.5, 19))
-    scores = {}
-    for g in gammas:
-        scores[float(g)] = float(sum(torch.mean((deconvolve(c, g).clamp(0, 1) - t) ** 2) for c, t in zip(captures, gts)))
+    gammas = [float(g) for g in (gammas if gammas is not None else np.logspace(-5, -0.5, 19))]
+    scores = dict.fromkeys(gammas, 0.0)
+    for c, t in zip(captures, gts):
+        ests = deconvolve(c, gammas) if batched else [deconvolve(c, g) for g in gammas]
+        for g, e in zip(gammas, ests):
+            scores[g] += float(torch.mean((e.clamp(0, 1) - t) ** 2))
     best = min(scores, key=scores.get)
     return best, scores
