@@ -3,19 +3,26 @@
 Evaluates the samples of one split (default ``test``) for each method:
 
 - ``capture``: no reconstruction (the capture itself);
-- ``wiener``: spatially varying Wiener (each PSF of the map, blended by field radius);
-- ``wiener_rings``: Wiener per radial ring patch; ``wiener_tiles``: per square tile;
-- ``tv``: cross-channel TV deconvolution (ADMM) with the PSF at half the corner radius;
+- ``wiener``: spatially varying Wiener (each PSF of the map rotated to each sampled azimuth, blended
+  bilinearly in field radius and azimuth, :meth:`recon.psfmap.PSFMap.pieces`);
+- ``wiener_rings``: Wiener per radial ring patch; ``wiener_tiles``: per square tile (PSF at the
+  tile centre's radius, rotated to its azimuth);
+- ``tv``: cross-channel TV deconvolution (ADMM) with the PSF at half the corner radius, one solve per
+  sampled azimuth with the PSF rotated to it, blended in azimuth (``--tv-azimuths``; one solve for a
+  rotationally symmetric map);
 - ``tv_rings``: cross-channel TV per radial ring patch;
 - ``model``: each ``--checkpoint`` (named ``model:<run name>``).
 
 The baselines need the dataset's PSF map (``OUT/psf/``, :mod:`recon.psfmap`). Wiener's γ is fitted
 on up to ``--fit-samples`` train samples (grid search, lowest MSE) unless ``--wiener-gamma`` is
-given; the TV weights come from ``--tv-mu/--tv-beta/--tv-gamma``.
+given; the TV weights come from ``--tv-mu/--tv-beta/--tv-gamma``. ``--azimuths N`` overrides the
+map's azimuth count for the Wiener baselines (default: :meth:`recon.psfmap.PSFMap.n_azimuths`).
 
 Outputs (``--out``, default ``OUT/eval``): ``per_image.csv``, ``summary.csv``, ``summary.md``
 (mean ± std over images, population std; PSNR/SSIM with data_range = 1 on linear and on
-sRGB-encoded images, estimates clipped to [0, 1]; per-field zones centre/mid/edge), sRGB previews
+sRGB-encoded images, estimates clipped to [0, 1]; SSIM with skimage's 7x7 uniform window and with
+the released code's 11x11 Gaussian window σ 1.5 (``ssim_*_gauss``); per-field zones
+centre/mid/edge), sRGB previews
 in ``images/``, the ``--worst-k`` lowest-PSNR patches per method side by side with capture and GT
 in ``worst/`` (the supplement's hallucination check), and the viewer page ``index.html``.
 """
@@ -41,7 +48,7 @@ from .metrics import DEFAULT_ZONES, field_zones, image_metrics, zone_metrics
 __all__ = ["EvalOptions", "evaluate", "BASELINES", "main"]
 
 BASELINES = ("capture", "wiener", "wiener_rings", "wiener_tiles", "tv", "tv_rings")
-METRIC_KEYS = ("psnr_linear", "ssim_linear", "psnr_srgb", "ssim_srgb")
+METRIC_KEYS = ("psnr_linear", "ssim_linear", "ssim_linear_gauss", "psnr_srgb", "ssim_srgb", "ssim_srgb_gauss")
 
 
 @dataclass
@@ -54,6 +61,8 @@ class EvalOptions:
     tv_gamma: float = 0.5
     tv_iters: int = 200
     tv_tol: float = 1e-4
+    tv_azimuths: int | None = None
+    azimuths: int | None = None
     n_rings: int = 3
     worst_k: int = 4
     patch_px: int = 32
@@ -71,33 +80,29 @@ def _hwc(t) -> np.ndarray:
 
 
 def _baseline_fn(name: str, psf_map, opts: EvalOptions, gamma: float | None):
-    from .baselines import (ring_layout, tv_deconvolve, tv_rings, wiener_psf_map, wiener_rings,
-                            wiener_tiles)
+    from .baselines import ring_layout, tv_psf_map, tv_rings, wiener_psf_map, wiener_rings, wiener_tiles
 
     tvkw = dict(mu=opts.tv_mu, beta=opts.tv_beta, gamma=opts.tv_gamma, iters=opts.tv_iters, tol=opts.tv_tol)
 
     def layout(shape):
-        return ring_layout(shape, n_rings=opts.n_rings, centre_xy_px=psf_map.centre_xy_px)
+        return ring_layout(shape, n_rings=opts.n_rings, centre_xy_px=psf_map.centre_xy_px, psf_map=psf_map)
 
     if name == "capture":
         return lambda c: c.astype(np.float64)
     if name == "wiener":
-        return lambda c: _hwc(wiener_psf_map(_chw(c), psf_map, gamma))
+        return lambda c: _hwc(wiener_psf_map(_chw(c), psf_map, gamma, n_azimuths=opts.azimuths))
     if name == "wiener_rings":
         return lambda c: _hwc(wiener_rings(_chw(c), psf_map, gamma, layout(c.shape[:2])))
     if name == "wiener_tiles":
         return lambda c: _hwc(wiener_tiles(_chw(c), psf_map, gamma))
     if name == "tv":
-        def tv(c):
-            r_half = 0.5 * float(np.hypot(*c.shape[:2])) / 2
-            return _hwc(tv_deconvolve(_chw(c), torch.as_tensor(psf_map.psf_at(r_half)), **tvkw).image)
-        return tv
+        return lambda c: _hwc(tv_psf_map(_chw(c), psf_map, n_azimuths=opts.tv_azimuths, **tvkw))
     if name == "tv_rings":
         return lambda c: _hwc(tv_rings(_chw(c), psf_map, layout(c.shape[:2]), **tvkw))
     raise ValueError(f"unknown method {name!r}; valid: {list(BASELINES) + ['model']}")
 
 
-def _fit_gamma(root: Path, records: dict, psf_map, n: int) -> tuple[float, dict]:
+def _fit_gamma(root: Path, records: dict, psf_map, n: int, n_azimuths: int | None = None) -> tuple[float, dict]:
     from .baselines import fit_wiener_gamma, wiener_psf_map
 
     train = [r for r in records.values() if r.get("status") == "done" and r.get("split") == "train"][:n]
@@ -105,7 +110,7 @@ def _fit_gamma(root: Path, records: dict, psf_map, n: int) -> tuple[float, dict]
         raise DatasetError(f"cannot fit Wiener's gamma: no done train samples in {str(root)!r}; pass --wiener-gamma")
     samples = [load_sample(root, r) for r in train]
     return fit_wiener_gamma([_chw(s.capture) for s in samples], [_chw(s.gt) for s in samples],
-                            lambda c, g: wiener_psf_map(c, psf_map, g))
+                            lambda c, g: wiener_psf_map(c, psf_map, g, n_azimuths=n_azimuths), batched=True)
 
 
 def _patch_psnrs(est: np.ndarray, gt: np.ndarray, P: int) -> list[tuple[float, int, int]]:
@@ -156,7 +161,7 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
 
         psf_map = read_psf_map(root)
         if any(m.startswith("wiener") for m in methods) and gamma is None:
-            gamma, gamma_scores = _fit_gamma(root, records, psf_map, opts.fit_samples)
+            gamma, gamma_scores = _fit_gamma(root, records, psf_map, opts.fit_samples, opts.azimuths)
     for m in methods:
         fns[m] = _baseline_fn(m, psf_map, opts, gamma)
     device = torch.device(opts.device)
@@ -246,18 +251,21 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
     base = summary.get("capture", {}).get("psnr_linear", (None,))[0]
     md = [f"# recon evaluation: {root} (split {opts.split}, {len(recs)} images)", "",
           "PSNR [dB] / SSIM with data_range = 1.0; estimates clipped to [0, 1]; mean ± std (population) over "
-          "images; sRGB = IEC 61966-2-1 encoding of the linear images. Zones: normalised field radius "
+          "images; sRGB = IEC 61966-2-1 encoding of the linear images. SSIM: skimage's 7x7 uniform window; "
+          "SSIM (G11): the released code's 11x11 Gaussian window, σ 1.5 (gaussian_weights, no sample covariance). Zones: normalised field radius "
           "centre < 1/3 <= mid < 2/3 <= edge.", ""]
     if gamma is not None:
         md.append(f"Wiener γ = {gamma:.4g}" + (" (fitted on train samples)" if gamma_scores else " (given)"))
         md.append("")
-    md.append("| method | PSNR lin | ΔPSNR vs capture | SSIM lin | PSNR sRGB | SSIM sRGB | PSNR centre | PSNR mid | PSNR edge | s/MPix |")
-    md.append("|---|---|---|---|---|---|---|---|---|---|")
+    md.append("| method | PSNR lin | ΔPSNR vs capture | SSIM lin | SSIM lin (G11) | PSNR sRGB | SSIM sRGB | SSIM sRGB (G11) "
+              "| PSNR centre | PSNR mid | PSNR edge | s/MPix |")
+    md.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for m, d in summary.items():
         dp = f"{d['psnr_linear'][0] - base:+.3f}" if base is not None else "n/a"
         zc = [f"{d[k][0]:.2f}" if k in d else "" for k in ("psnr_centre", "psnr_mid", "psnr_edge")]
         md.append(f"| {m} | {_fmt_pair(d['psnr_linear'])} | {dp} | {_fmt_pair(d['ssim_linear'], 4)} | "
-                  f"{_fmt_pair(d['psnr_srgb'])} | {_fmt_pair(d['ssim_srgb'], 4)} | " + " | ".join(zc)
+                  f"{_fmt_pair(d['ssim_linear_gauss'], 4)} | {_fmt_pair(d['psnr_srgb'])} | {_fmt_pair(d['ssim_srgb'], 4)} | "
+                  f"{_fmt_pair(d['ssim_srgb_gauss'], 4)} | " + " | ".join(zc)
                   + f" | {d['s_per_mpix']:.3g} |")
     md_text = "\n".join(md) + "\n"
     with atomic_path(out / "summary.md") as tmp:
@@ -283,7 +291,11 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", action="append", default=[], help="trained model checkpoint (repeatable)")
     p.add_argument("--out", help="output folder (default DATA/eval)")
     p.add_argument("--split", default="test")
-    p.add_argument("--wiener-gamma", type=float)
+    p.add_argument("--wiener-gamma", type=float, help="Wiener's γ (default: fitted on --fit-samples train samples)")
+    p.add_argument("--fit-samples", type=int, default=EvalOptions.fit_samples,
+                   help="train samples for the γ grid search (default %(default)s)")
+    p.add_argument("--azimuths", type=int, help="azimuth samples of the Wiener baselines (default: from the PSF map)")
+    p.add_argument("--tv-azimuths", type=int, help="TV solves per image, one per azimuth (default: from the PSF map)")
     p.add_argument("--tv-mu", type=float, default=EvalOptions.tv_mu)
     p.add_argument("--tv-beta", type=float, default=EvalOptions.tv_beta)
     p.add_argument("--tv-gamma", type=float, default=EvalOptions.tv_gamma)
@@ -296,7 +308,8 @@ def main(argv=None) -> int:
     methods = [m for arg in a.method for m in arg.split(",") if m] or list(BASELINES)
     if a.checkpoint and "model" not in methods:
         methods.append("model")
-    opts = EvalOptions(split=a.split, wiener_gamma=a.wiener_gamma, tv_mu=a.tv_mu, tv_beta=a.tv_beta,
+    opts = EvalOptions(split=a.split, wiener_gamma=a.wiener_gamma, fit_samples=a.fit_samples, azimuths=a.azimuths,
+                       tv_azimuths=a.tv_azimuths, tv_mu=a.tv_mu, tv_beta=a.tv_beta,
                        tv_gamma=a.tv_gamma, tv_iters=a.tv_iters, worst_k=a.worst_k, patch_px=a.patch_px,
                        max_samples=a.max_samples, device=a.device)
     try:

@@ -5,8 +5,11 @@ Conventions (stated in every table):
 - images are (H, W, 3) float; the estimate is clipped to [0, 1] first (a camera image cannot leave
   that range; clipping is also what a PNG export does); the ground truth is in [0, 1];
 - ``data_range = 1.0`` for both linear and sRGB-encoded images;
-- SSIM: :func:`skimage.metrics.structural_similarity` with ``channel_axis=-1``, its default 7x7
-  uniform window, K1 = 0.01, K2 = 0.03;
+- SSIM: :func:`skimage.metrics.structural_similarity` with ``channel_axis=-1``, K1 = 0.01,
+  K2 = 0.03, reported twice: ``ssim_*`` with skimage's default 7x7 uniform window (sample
+  covariance), ``ssim_*_gauss`` with the 11x11 Gaussian window, σ = 1.5, of the released code's
+  metric (``Train/util/metrics.py``; ``gaussian_weights=True, sigma=1.5,
+  use_sample_covariance=False``). Per-zone SSIM uses the 7x7 window;
 - per field zone (:func:`field_zones`): PSNR from the zone's MSE, SSIM as the mean of the SSIM map
   over the zone's pixels. Zones are annuli of normalised field radius ρ = r / r_corner.
 """
@@ -18,7 +21,7 @@ from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from .color import srgb_encode
 
-__all__ = ["DATA_RANGE", "image_metrics", "field_zones", "zone_metrics", "psnr", "DEFAULT_ZONES"]
+__all__ = ["DATA_RANGE", "image_metrics", "ssim_gaussian", "field_zones", "zone_metrics", "psnr", "DEFAULT_ZONES"]
 
 DATA_RANGE = 1.0
 #: zone edges in normalised field radius: centre [0, 1/3), mid [1/3, 2/3), edge [2/3, 1].
@@ -41,13 +44,21 @@ def psnr(pred, gt) -> float:
 
 
 def image_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
-    """``psnr_linear, ssim_linear, psnr_srgb, ssim_srgb`` of ``pred`` vs ``gt`` (H, W, 3)."""
+    """``psnr_*, ssim_*, ssim_*_gauss`` (``*`` = linear, srgb) of ``pred`` vs ``gt`` (H, W, 3)."""
     p, g = _prep(pred, gt)
     out = {}
     for space, (a, b) in (("linear", (p, g)), ("srgb", (srgb_encode(p), srgb_encode(g)))):
         out[f"psnr_{space}"] = float(peak_signal_noise_ratio(b, a, data_range=DATA_RANGE))
         out[f"ssim_{space}"] = float(structural_similarity(b, a, data_range=DATA_RANGE, channel_axis=-1))
+        out[f"ssim_{space}_gauss"] = ssim_gaussian(a, b)
     return out
+
+
+def ssim_gaussian(pred, gt) -> float:
+    """SSIM with the released code's window: Gaussian 11x11 (skimage truncates at 3.5σ: 2·⌊3.5·1.5+0.5⌋+1
+    = 11), σ = 1.5, population covariance; inputs already clipped, data_range 1."""
+    return float(structural_similarity(gt, pred, data_range=DATA_RANGE, channel_axis=-1, gaussian_weights=True,
+                                       sigma=1.5, use_sample_covariance=False))
 
 
 def field_zones(shape: tuple[int, int], centre_xy_px=None, zones=DEFAULT_ZONES) -> dict[str, np.ndarray]:

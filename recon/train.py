@@ -273,7 +273,8 @@ def train(cfg: TrainConfig, restart: bool = False, stop_after: int | None = None
     _rewrite_csv(out / "loss.csv", tr.step)
     _rewrite_csv(out / "val.csv", tr.step)
     loss_log = _CSVLog(out / "loss.csv", ["step", "time_s", "lr"] + Trainer.LOSS_KEYS[cfg.method])
-    val_log = _CSVLog(out / "val.csv", ["step", "psnr_linear", "ssim_linear", "psnr_srgb", "ssim_srgb"])
+    val_log = _CSVLog(out / "val.csv", ["step", "psnr_linear", "ssim_linear", "ssim_linear_gauss", "psnr_srgb", "ssim_srgb",
+                                             "ssim_srgb_gauss"])
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.run.steps, initial=tr.step, desc=cfg.run.name, disable=not cfg.run.progress,

@@ -43,12 +43,12 @@ def _ring_fn(psf_map, layout, deconv):
 def wiener_rings(image, psf_map: PSFMap, gamma=1e-3, layout: RingLayout | None = None) -> np.ndarray:
     """Wiener per radial ring. ``image`` (C, H, W); returns (C, H, W) float64."""
     img = np.asarray(image, dtype=np.float64)
-    layout = layout or ring_layout(img.shape[1:], centre_xy_px=psf_map.centre_xy_px)
+    layout = layout or ring_layout(img.shape[1:], centre_xy_px=psf_map.centre_xy_px, psf_map=psf_map)
     return process_rings(img, layout, _ring_fn(psf_map, layout, lambda p, h: wiener_deconvolve(p, h, gamma)))
 
 
 def tv_rings(image, psf_map: PSFMap, layout: RingLayout | None = None, **tv_kwargs) -> np.ndarray:
     """Cross-channel TV per radial ring (keyword arguments as :func:`tv_deconvolve`)."""
     img = np.asarray(image, dtype=np.float64)
-    layout = layout or ring_layout(img.shape[1:], centre_xy_px=psf_map.centre_xy_px)
+    layout = layout or ring_layout(img.shape[1:], centre_xy_px=psf_map.centre_xy_px, psf_map=psf_map)
     return process_rings(img, layout, _ring_fn(psf_map, layout, lambda p, h: tv_deconvolve(p, h, **tv_kwargs).image))

@@ -11,7 +11,10 @@ Steps (:func:`process_rings`):
 
 1. layout: disc edge ``r_0`` and ring edges ``r_1 < ... < r_K`` (the last reaching the farthest
    corner); each region is extended by ``overlap_px`` into its neighbours for blending and by
-   ``context_px`` more so that processing (e.g. deconvolution) sees the content around it;
+   ``context_px`` more so that processing (e.g. deconvolution) sees the content around it. Given a
+   PSF map, :func:`ring_layout` sizes the context from the PSFs' support (the radius holding 99 % of
+   |psf|, :meth:`recon.psfmap.PSFMap.support_radius_px`), so a wide kernel sees all the content it
+   blurred in; the angular wrap-around padding (``angular_pad_px``) is the same width;
 2. unwrap each ring by cubic-spline interpolation (:func:`scipy.ndimage.map_coordinates`);
    the angular axis is periodic and processing sees it wrap-padded;
 3. process each patch; 4. wrap back by cubic interpolation of the processed patch at every pixel's
@@ -28,10 +31,12 @@ from typing import Callable
 import numpy as np
 
 __all__ = ["RingLayout", "ring_layout", "unwrap_ring", "wrap_ring", "ring_weights", "process_rings",
-           "blend_tiles", "ANGULAR_PAD"]
+           "blend_tiles", "ANGULAR_PAD", "CONTEXT_ENERGY"]
 
-#: columns of wrap-around added on each side of a polar patch before processing / interpolation.
+#: default (and minimum) columns of wrap-around added on each side of a polar patch.
 ANGULAR_PAD = 8
+#: share of |psf| inside the radius that sizes the context of a layout made from a PSF map.
+CONTEXT_ENERGY = 0.99
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,7 @@ class RingLayout:
     edges_px : (r_0, ..., r_K), r_0 = disc radius, r_K >= distance to the farthest corner.
     overlap_px : half-width of each blending band.
     context_px : extra radial context around each region given to the processing.
+    angular_pad_px : wrap-around columns on each side of a polar patch (default: context_px, >= 8).
     """
 
     shape: tuple[int, int]
@@ -52,8 +58,11 @@ class RingLayout:
     edges_px: tuple[float, ...]
     overlap_px: float = 6.0
     context_px: float = 12.0
+    angular_pad_px: int | None = None
 
     def __post_init__(self):
+        if self.angular_pad_px is None:
+            object.__setattr__(self, "angular_pad_px", max(ANGULAR_PAD, int(math.ceil(self.context_px))))
         e = np.asarray(self.edges_px, dtype=np.float64)
         if e.ndim != 1 or len(e) < 2 or e[0] <= 0 or np.any(np.diff(e) <= 0):
             raise ValueError(f"RingLayout: edges_px must be positive and increasing with >= 2 entries, got {self.edges_px}")
@@ -88,8 +97,14 @@ class RingLayout:
 
 def ring_layout(shape: tuple[int, int], n_rings: int = 3, disc_fraction: float = 0.25,
                 centre_xy_px: tuple[float, float] | None = None, overlap_px: float = 6.0,
-                context_px: float = 12.0) -> RingLayout:
-    """Equal-width rings from a disc of ``disc_fraction`` x the corner radius out to the corner."""
+                context_px: float | None = None, psf_map=None) -> RingLayout:
+    """Equal-width rings from a disc of ``disc_fraction`` x the corner radius out to the corner.
+
+    ``context_px`` None: 12 px, or the PSF map's support radius (:data:`CONTEXT_ENERGY` of |psf|)
+    when that is larger and ``psf_map`` is given."""
+    if context_px is None:
+        context_px = 12.0 if psf_map is None else max(float(math.ceil(psf_map.support_radius_px(CONTEXT_ENERGY))),
+                                                      12.0)
     H, W = shape
     cx, cy = centre_xy_px if centre_xy_px is not None else ((W - 1) / 2.0, (H - 1) / 2.0)
     r_max = max(math.hypot(x - cx, y - cy) for x in (0, W - 1) for y in (0, H - 1)) + 1.0
@@ -132,7 +147,7 @@ def wrap_ring(patch: np.ndarray, layout: RingLayout, k: int, mask: np.ndarray) -
     th = np.mod(np.arctan2(yy - cy, xx - cx), 2 * np.pi)
     ra, _ = layout.ring_span(k)
     n_t = patch.shape[-1]
-    P = ANGULAR_PAD
+    P = min(layout.angular_pad_px, n_t)
     padded = np.concatenate([patch[..., -P:], patch, patch[..., :P]], axis=-1)
     coords = np.stack([r - ra, th / (2 * np.pi) * n_t + P])
     return np.stack([ndimage.map_coordinates(c, coords, order=3, mode="mirror") for c in padded])
@@ -165,8 +180,8 @@ Process = Callable[[np.ndarray, int], np.ndarray]
 
 def process_rings(image, layout: RingLayout, fn: Process | None = None) -> np.ndarray:
     """Unwrap ``image`` (C, H, W) into disc + ring patches, apply ``fn(patch, region)`` (region 0 =
-    Cartesian disc patch, k >= 1 = polar ring patch, wrap-padded by ``ANGULAR_PAD`` columns on each
-    side), wrap back and stitch. ``fn=None`` is the identity (unwrap -> wrap round trip)."""
+    Cartesian disc patch, k >= 1 = polar ring patch, wrap-padded by ``layout.angular_pad_px``
+    columns on each side), wrap back and stitch. ``fn=None`` is the identity (unwrap -> wrap round trip)."""
     img = np.asarray(image, dtype=np.float64)
     if img.ndim != 3 or tuple(img.shape[1:]) != tuple(layout.shape):
         raise ValueError(f"process_rings: image must be (C, {layout.shape[0]}, {layout.shape[1]}), got {img.shape}")
@@ -182,12 +197,12 @@ def process_rings(image, layout: RingLayout, fn: Process | None = None) -> np.nd
     x0, x1 = max(int(math.floor(cx - half)), 0), min(int(math.ceil(cx + half)) + 1, W)
     disc = np.asarray(fn(img[:, y0:y1, x0:x1].copy(), 0), dtype=np.float64)
     out[:, y0:y1, x0:x1] += weights[0][y0:y1, x0:x1] * disc
-    P = ANGULAR_PAD
     for k in range(1, layout.n_rings + 1):
         mask = weights[k] > 0
         if not mask.any():
             continue
         patch = unwrap_ring(img, layout, k, coeffs)
+        P = min(layout.angular_pad_px, patch.shape[-1])
         padded = np.concatenate([patch[..., -P:], patch, patch[..., :P]], axis=-1)
         done = np.asarray(fn(padded, k), dtype=np.float64)[..., P:-P]
         out[:, mask] += weights[k][mask] * wrap_ring(done, layout, k, mask)

@@ -113,3 +113,21 @@ def test_blend_tiles_identity_and_layout_errors():
     assert np.allclose(out, img, atol=1e-12)
     with pytest.raises(ValueError, match="2\\*overlap"):
         RingLayout((64, 64), (32, 32), (10.0, 12.0, 40.0), overlap_px=4)
+
+
+def test_context_and_angular_pad_follow_the_psf_support():
+    """A wide kernel gets a context as wide as its support (issue 15: 12 px / 8 columns were fixed)."""
+    from recon.psfmap import PSFMap, _disc
+
+    d = _disc(30.0, 81)
+    pm = PSFMap((63.5, 63.5), np.array([0.0]), np.stack([d / d.sum()] * 3)[None])
+    L = ring_layout((128, 128), psf_map=pm)
+    assert 29.0 <= L.context_px <= 31.0 and L.angular_pad_px == int(np.ceil(L.context_px))
+    small = ring_layout((128, 128))
+    assert small.context_px == 12.0 and small.angular_pad_px == 12
+    # the round trip is as good with the wide pads as with the narrow ones
+    from scipy import ndimage
+
+    img = ndimage.gaussian_filter(np.random.default_rng(0).random((1, 128, 128)), (0, 2.0, 2.0))
+    err = [np.abs(process_rings(img, lay) - img)[:, 8:-8, 8:-8].max() for lay in (L, small)]
+    assert err[0] < 1e-2 and err[0] <= err[1] + 1e-3, err
