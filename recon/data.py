@@ -1,7 +1,10 @@
 """Reading the dataset layout (docs/ARCHITECTURE.md, "Dataset layout") for training and evaluation.
 
-``OUT/manifest.jsonl`` holds one JSON record per line; the last record of a ``sample_id`` wins and
-only ``status == "done"`` records are used. Each sample folder has ``capture_rgb.exr`` (linear
+``OUT/manifest.jsonl`` holds one JSON record per line; the last record of a ``sample_id`` wins (in
+the position where that sample was first seen) and only ``status == "done"`` records are used. A
+torn (unparsable) *last* line, which a job killed mid-append leaves, is ignored with a warning
+(docs/ARCHITECTURE.md); an unparsable line elsewhere is an error. The parsing is simcapture's
+(:func:`simcapture.dataset.manifest.read_manifest`). Each sample folder has ``capture_rgb.exr`` (linear
 camera RGB after the ISP) and ``gt_rgb.exr`` (aligned ground truth on the same grid).
 
 :class:`CaptureDataset` yields ``(capture, gt)`` pairs as float32 tensors ``(3, h, w)`` in linear
@@ -21,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DatasetError", "Sample", "read_manifest", "load_sample", "CaptureDataset", "BatchStream",
+__all__ = ["DatasetError", "Sample", "read_manifest", "split_leaks", "source_key", "load_sample", "CaptureDataset", "BatchStream",
            "CAPTURE_FILE", "GT_FILE"]
 
 CAPTURE_FILE = "capture_rgb.exr"
@@ -44,7 +47,15 @@ class Sample:
 
 
 def read_manifest(root: str | Path) -> dict[str, dict]:
-    """The manifest's records keyed by ``sample_id`` (last record wins), in first-seen order."""
+    """The manifest's records keyed by ``sample_id`` (last record wins), in first-seen order.
+
+    A torn last line is ignored (:class:`UserWarning`); any other unparsable line raises
+    :class:`DatasetError`."""
+    import warnings
+
+    from simcapture.dataset.manifest import latest_records
+    from simcapture.dataset.manifest import read_manifest as _read_lines
+
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"data folder {str(root)!r} does not exist")
@@ -54,19 +65,34 @@ def read_manifest(root: str | Path) -> dict[str, dict]:
             f"data folder {str(root)!r} has no manifest.jsonl: expected the dataset layout of "
             f"docs/ARCHITECTURE.md (OUT/manifest.jsonl + OUT/samples/<id>/), e.g. from "
             f"'python -m simcapture.dataset generate' or 'python -m recon.synthetic'")
-    records: dict[str, dict] = {}
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{str(path)!r} line {lineno} is not valid JSON: {exc}") from None
-        if not isinstance(rec, dict) or "sample_id" not in rec:
-            raise DatasetError(f"{str(path)!r} line {lineno}: a record needs a 'sample_id' field")
-        records.pop(rec["sample_id"], None)
-        records[rec["sample_id"]] = rec
-    return records
+    lines, problems = _read_lines(path)
+    torn = [p for p in problems if p.startswith("torn last line")]
+    bad = [p for p in problems if not p.startswith("torn last line")]
+    if bad:
+        raise DatasetError(f"{str(path)!r}: {bad[0]}" + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
+                           + "; a record needs a 'sample_id' field and one whole JSON object per line")
+    for p in torn:
+        warnings.warn(f"ignoring the {p} (a job killed during an append)", UserWarning, stacklevel=2)
+    return latest_records(lines)
+
+
+def source_key(record: dict) -> str:
+    """What identifies a record's source image: its ``sha256`` (simcapture's job and
+    recon.synthetic both record one), else its path or name."""
+    src = record.get("source") or {}
+    if isinstance(src, dict):
+        return str(src.get("sha256") or src.get("path") or src.get("image") or "")
+    return str(src)
+
+
+def split_leaks(records) -> dict[str, list[str]]:
+    """``{source key: [splits]}`` for every source image whose done samples fall in more than one
+    split (train/test leakage); empty for a clean set."""
+    seen: dict[str, set] = {}
+    for r in (records.values() if isinstance(records, dict) else records):
+        if r.get("status") == "done" and source_key(r):
+            seen.setdefault(source_key(r), set()).add(r.get("split"))
+    return {k: sorted(v) for k, v in seen.items() if len(v) > 1}
 
 
 def _read_rgb(path: Path) -> np.ndarray:

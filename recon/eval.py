@@ -42,7 +42,7 @@ import torch
 
 from .checkpoint import CheckpointError, load_generator
 from .color import srgb_encode
-from .data import DatasetError, load_sample, read_manifest
+from .data import DatasetError, load_sample, read_manifest, split_leaks
 from .metrics import DEFAULT_ZONES, field_zones, image_metrics, zone_metrics
 
 __all__ = ["EvalOptions", "evaluate", "BASELINES", "main"]
@@ -254,6 +254,11 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
           "images; sRGB = IEC 61966-2-1 encoding of the linear images. SSIM: skimage's 7x7 uniform window; "
           "SSIM (G11): the released code's 11x11 Gaussian window, σ 1.5 (gaussian_weights, no sample covariance). Zones: normalised field radius "
           "centre < 1/3 <= mid < 2/3 <= edge.", ""]
+    leaks = split_leaks(records)
+    if leaks:
+        md.append(f"**Warning: {len(leaks)} source image(s) appear in more than one split** (train/test leakage): "
+                  + ", ".join(f"{k[:12]} {v}" for k, v in list(leaks.items())[:5]))
+        md.append("")
     if gamma is not None:
         md.append(f"Wiener γ = {gamma:.4g}" + (" (fitted on train samples)" if gamma_scores else " (given)"))
         md.append("")

@@ -5,6 +5,9 @@ Until the simulated 3 mm lens set exists, this writes the layout of docs/ARCHITE
 
 1. crop a random window (random scale 0.35-1) of a source image, decode sRGB -> linear (the
    monitor shows sRGB-encoded images), scale by a random exposure: the aligned ground truth;
+   Each source image belongs to one split only (train, val and test draw from disjoint groups of
+   :data:`SOURCE_IMAGES`, sized in proportion to the splits' sample counts, at least one each), so
+   no test crop shares a source with a training crop;
 2. blur with the spatially varying thin-plate-like PSF of :mod:`recon.psfmap` (peak + tail,
    varying with field radius, optical centre at the frame centre); the window is cut with a
    margin so the blur sees real content beyond the frame edge, not padding;
@@ -28,7 +31,7 @@ import numpy as np
 from .color import srgb_decode, srgb_encode
 from .psfmap import PSFMap, ThinPlateLikePSF, apply_psf_map, make_psf_map, write_psf_map
 
-__all__ = ["SyntheticConfig", "make_synthetic_dataset", "SOURCE_IMAGES", "file_record"]
+__all__ = ["SyntheticConfig", "make_synthetic_dataset", "SOURCE_IMAGES", "file_record", "split_sources"]
 
 #: colour images bundled with scikit-image (no download).
 SOURCE_IMAGES = ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field", "retina")
@@ -56,6 +59,28 @@ class SyntheticConfig:
             raise ValueError("SyntheticConfig: sample counts must be >= 0 and not all 0")
         if self.size_px < 16:
             raise ValueError(f"SyntheticConfig: size_px must be >= 16, got {self.size_px}")
+
+
+def split_sources(sources: tuple[str, ...], counts: dict[str, int], seed: int) -> dict[str, tuple[str, ...]]:
+    """Disjoint groups of ``sources`` for the splits with samples: sizes in proportion to
+    ``counts`` (largest remainder), at least one source per split; the assignment is a seeded
+    permutation. Raises ValueError when there are fewer sources than non-empty splits."""
+    active = [k for k in ("train", "val", "test") if counts.get(k, 0) > 0]
+    if len(sources) < len(active):
+        raise ValueError(f"{len(sources)} source image(s) cannot fill {len(active)} disjoint splits {active}; "
+                         f"give more sources or fewer splits")
+    order = [sources[i] for i in np.random.default_rng([seed, 104729]).permutation(len(sources))]
+    spare = len(sources) - len(active)
+    total = sum(counts[k] for k in active)
+    quota = {k: spare * counts[k] / total for k in active}
+    n = {k: 1 + int(quota[k]) for k in active}
+    for k in sorted(active, key=lambda k: quota[k] - int(quota[k]), reverse=True)[: len(sources) - sum(n.values())]:
+        n[k] += 1
+    out, i = {}, 0
+    for k in active:
+        out[k] = tuple(order[i:i + n[k]])
+        i += n[k]
+    return out
 
 
 def _sha256(path: Path) -> str:
@@ -120,11 +145,12 @@ def make_synthetic_dataset(out: str | Path, cfg: SyntheticConfig = SyntheticConf
     sources = {name: _load_source(name) for name in cfg.sources}
     splits = ["train"] * cfg.n_train + ["val"] * cfg.n_val + ["test"] * cfg.n_test
     counters = {"train": 0, "val": 0, "test": 0}
+    groups = split_sources(tuple(cfg.sources), {"train": cfg.n_train, "val": cfg.n_val, "test": cfg.n_test}, cfg.seed)
     records = []
     for i, split in enumerate(splits):
         t0 = time.perf_counter()
         rng = np.random.default_rng([cfg.seed, i])
-        name = cfg.sources[i % len(cfg.sources)]
+        name = groups[split][counters[split] % len(groups[split])]
         src = sources[name]
         scale = rng.uniform(*cfg.scale_range)
         need = S + 2 * margin

@@ -20,8 +20,17 @@ def test_reads_done_records_of_a_split_last_record_wins(small_set, tmp_path):
     ds = CaptureDataset(root, "train", crop_px=32)
     assert len(ds) == 5 and "train_0000" not in [r["sample_id"] for r in ds.records]
     assert len(CaptureDataset(root, "test", crop_px=None)) == 3
-    (root / "manifest.jsonl").write_text((root / "manifest.jsonl").read_text() + "{not json\n")
-    with pytest.raises(DatasetError, match="line 11"):
+    # first-seen order although train_0000's last record is the last line
+    assert list(read_manifest(root))[0] == "train_0000" and read_manifest(root)["train_0000"]["status"] == "failed"
+    good = (root / "manifest.jsonl").read_text()
+    # a torn last line (a job killed mid-append) is ignored with a warning, as docs/ARCHITECTURE.md says
+    (root / "manifest.jsonl").write_text(good + '{"sample_id": "train_00')
+    with pytest.warns(UserWarning, match="torn last line 11"):
+        assert len(read_manifest(root)) == 9
+    # a broken line elsewhere is an error naming its line
+    lines = good.splitlines()
+    (root / "manifest.jsonl").write_text("\n".join(lines[:4] + ["{not json"] + lines[4:]) + "\n")
+    with pytest.raises(DatasetError, match="line 5"):
         read_manifest(root)
 
 
@@ -94,3 +103,40 @@ def test_mismatched_sizes_and_nan_and_small_images(small_set, tmp_path):
         CaptureDataset(root, "test", crop_px=128).item(0, 0)
     with pytest.raises(DatasetError, match="no done samples in split 'val'"):
         CaptureDataset(root, "val")
+
+
+@pytest.mark.parametrize("counts", [(6, 0, 3), (32, 0, 8), (20, 4, 4), (2, 1, 1)])
+def test_no_source_image_in_two_splits_synthetic(counts, tmp_path):
+    """Issue 15: the synthetic set cycled 7 sources over all splits (every test source was in train)."""
+    from recon.data import split_leaks
+    from recon.synthetic import SOURCE_IMAGES, split_sources
+
+    n_train, n_val, n_test = counts
+    groups = split_sources(SOURCE_IMAGES, {"train": n_train, "val": n_val, "test": n_test}, seed=0)
+    flat = [s for g in groups.values() for s in g]
+    assert len(flat) == len(set(flat)) == len(SOURCE_IMAGES)       # disjoint, every source used
+    assert set(groups) == {k for k, n in zip(("train", "val", "test"), counts) if n}
+    if counts == (32, 0, 8):
+        assert len(groups["train"]) == 5 and len(groups["test"]) == 2  # in proportion 4:1
+    with pytest.raises(ValueError, match="disjoint"):
+        split_sources(SOURCE_IMAGES[:2], {"train": 1, "val": 1, "test": 1}, 0)
+
+
+def test_no_source_image_in_two_splits_written_sets(small_set, tmp_path):
+    from recon.data import split_leaks
+    from simcapture.dataset.plan import assign_splits
+
+    recs = read_manifest(small_set)
+    assert split_leaks(recs) == {}
+    by_split = {}
+    for r in recs.values():
+        by_split.setdefault(r["split"], set()).add(r["source"]["sha256"])
+    assert not (by_split["train"] & by_split["test"])
+    # simcapture's job: per source key (13 sources x 3 repeats as in configs/dataset/recon_3mm.toml)
+    keys = [f"img{i:02d}" for i in range(13)] * 3
+    split = assign_splits(keys, 0.75, 0.0, 0.25, seed=7)
+    fake = [{"sample_id": f"{i}", "status": "done", "split": split[k], "source": {"sha256": k}} for i, k in enumerate(keys)]
+    assert split_leaks(fake) == {} and {"train", "test"} <= set(split.values())
+    # and the checker sees a leak when there is one
+    fake[0]["split"] = "test" if fake[0]["split"] == "train" else "train"
+    assert list(split_leaks(fake)) == ["img00"]
