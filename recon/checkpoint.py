@@ -70,14 +70,18 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path) -> None:
 
 def load_generator(path: str | Path, map_location="cpu"):
     """Rebuild the generator a checkpoint was trained with and load its weights (eval mode)."""
-    from .models import UNetGenerator
+    from .models.unet import PaperUNetGenerator, UNetGenerator
 
     ck = load_checkpoint(path, map_location)
     arch = ck.get("arch", {})
     if "generator" not in arch or "generator" not in ck.get("models", {}):
         raise CheckpointError(f"checkpoint {str(path)!r} has no generator")
     try:
-        g = UNetGenerator(**arch["generator"])
+        gcfg = dict(arch["generator"])
+        if gcfg.pop("arch", "ours") == "paper":
+            g = PaperUNetGenerator(dropout=gcfg.get("dropout", 0.5), inference_dropout=gcfg.get("inference_dropout", False))
+        else:
+            g = UNetGenerator(**gcfg)
     except TypeError as exc:
         raise CheckpointError(f"checkpoint {str(path)!r}: unknown generator arguments ({exc})") from None
     load_state(g, ck["models"]["generator"], "generator", path)

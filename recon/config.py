@@ -32,6 +32,8 @@ class RunConfig:
     ckpt_every: int = 500
     val_max_samples: int = 8
     progress: bool = True
+    amp: str = "off"              # "off" | "bf16" | "fp16" (fp16: CUDA only, with a gradient scaler)
+    allow_random_vgg: bool = False
 
 
 @dataclass(frozen=True)
@@ -42,10 +44,14 @@ class DataConfig:
     noise_sigma: float = 0.003
     flips: bool = True
     val_split: str = "val"
+    workers: int = 0              # DataLoader worker processes (0: load in the training process)
+    prefetch: int = 2             # batches each worker loads ahead
 
 
 @dataclass(frozen=True)
 class GeneratorConfig:
+    arch: str = "ours"            # "ours" (UNetGenerator) | "paper" (PaperUNetGenerator, the released network)
+    inference_dropout: bool = False
     base_channels: int = 64
     depth: int = 6
     max_channels: int = 512
@@ -58,6 +64,7 @@ class GeneratorConfig:
 
 @dataclass(frozen=True)
 class CriticConfig:
+    arch: str = "ours"            # "ours" | "paper" (released NLayerDiscriminator: padding 2, N(0, 0.02))
     base_channels: int = 64
     n_layers: int = 3
     norm: str = "instance"
@@ -70,11 +77,13 @@ class LossConfig:
     l2: float = 0.0
     perceptual: float = 0.0
     perceptual_layers: tuple[str, ...] = ("conv3_3",)
+    perceptual_variant: str = "ours"   # "ours" | "paper" (conv3_3 before ReLU, [-1, 1] unnormalised, batch Gram)
     gram_weight: float = 1.0
     vgg_weights: str = ""
     adversarial: float = 1.0
     gp_weight: float = 10.0
     n_critic: int = 5
+    critic_batches: str = "fresh"      # "fresh": a new batch per critic step and for G; "shared": one batch per G step (released)
 
 
 @dataclass(frozen=True)
@@ -104,9 +113,18 @@ class TrainConfig:
             raise ValueError("run.steps and data.batch_size must be >= 1")
         if self.run.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"run.device must be 'auto', 'cpu' or 'cuda', got {self.run.device!r}")
-        if self.data.crop_px % (2 ** self.generator.depth):
-            raise ValueError(f"data.crop_px {self.data.crop_px} must be a multiple of 2**generator.depth "
-                             f"= {2 ** self.generator.depth}")
+        for name, v, ok in (("generator.arch", self.generator.arch, ("ours", "paper")),
+                            ("critic.arch", self.critic.arch, ("ours", "paper")),
+                            ("loss.perceptual_variant", self.loss.perceptual_variant, ("ours", "paper")),
+                            ("loss.critic_batches", self.loss.critic_batches, ("fresh", "shared")),
+                            ("run.amp", self.run.amp, ("off", "bf16", "fp16"))):
+            if v not in ok:
+                raise ValueError(f"{name} must be one of {ok}, got {v!r}")
+        depth = 6 if self.generator.arch == "paper" else self.generator.depth
+        if self.generator.arch == "paper" and self.data.crop_px < 128:
+            raise ValueError(f"generator.arch 'paper' needs data.crop_px >= 128, got {self.data.crop_px}")
+        if self.data.crop_px % (2 ** depth):
+            raise ValueError(f"data.crop_px {self.data.crop_px} must be a multiple of 2**generator.depth = {2 ** depth}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

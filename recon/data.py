@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 __all__ = ["DatasetError", "Sample", "read_manifest", "split_leaks", "source_key", "load_sample", "CaptureDataset", "BatchStream",
-           "CAPTURE_FILE", "GT_FILE"]
+           "StreamSampler", "stream_loader", "collate", "CAPTURE_FILE", "GT_FILE"]
 
 CAPTURE_FILE = "capture_rgb.exr"
 GT_FILE = "gt_rgb.exr"
@@ -141,6 +141,10 @@ class CaptureDataset(torch.utils.data.Dataset):
         Base seed; item ``i`` of epoch ``e`` uses ``default_rng([seed, e, i])``.
     augment : bool
         False: centre crop, no flips, no noise (validation).
+    cache : bool
+        Keep every loaded frame in RAM (small sets, evaluation). False (what training uses):
+        each item reads its frame from disk and keeps only the crop, so memory does not grow
+        with the set.
 
     Items are dicts ``{"capture": (3,h,w), "gt": (3,h,w), "sample_id": str, "origin_yx": (y, x)}``.
     """
@@ -214,7 +218,10 @@ class CaptureDataset(torch.utils.data.Dataset):
                 "gt": torch.from_numpy(gt).permute(2, 0, 1).contiguous(),
                 "sample_id": s.sample_id, "origin_yx": (y0, x0)}
 
-    def __getitem__(self, index: int) -> dict:
+    def __getitem__(self, index) -> dict:
+        """``dataset[i]`` (current epoch) or ``dataset[(i, epoch)]`` (what :class:`StreamSampler` yields)."""
+        if isinstance(index, tuple):
+            return self.item(int(index[0]), int(index[1]))
         return self.item(index, self.epoch)
 
 
@@ -236,12 +243,52 @@ class BatchStream:
             self._perm = {epoch: np.random.default_rng([self.seed, 7919, epoch]).permutation(len(self.dataset))}
         return self._perm[epoch]
 
-    def batch(self, b: int) -> dict:
+    def indices(self, b: int) -> list[tuple[int, int]]:
+        """``[(sample index, epoch), ...]`` of batch ``b``."""
         N = len(self.dataset)
-        items = []
-        for pos in range(b * self.batch_size, (b + 1) * self.batch_size):
-            epoch = pos // N
-            items.append(self.dataset.item(int(self._permutation(epoch)[pos % N]), epoch))
-        return {"capture": torch.stack([it["capture"] for it in items]),
-                "gt": torch.stack([it["gt"] for it in items]),
-                "sample_id": [it["sample_id"] for it in items]}
+        return [(int(self._permutation(pos // N)[pos % N]), pos // N)
+                for pos in range(b * self.batch_size, (b + 1) * self.batch_size)]
+
+    def batch(self, b: int) -> dict:
+        return collate([self.dataset.item(i, e) for i, e in self.indices(b)])
+
+
+def collate(items: list[dict]) -> dict:
+    """Stack items into a batch ``{"capture": (B,3,h,w), "gt": ..., "sample_id": [...]}``."""
+    return {"capture": torch.stack([it["capture"] for it in items]),
+            "gt": torch.stack([it["gt"] for it in items]),
+            "sample_id": [it["sample_id"] for it in items]}
+
+
+class StreamSampler(torch.utils.data.Sampler):
+    """Batch sampler for :class:`torch.utils.data.DataLoader`: the batches of a :class:`BatchStream`
+    from ``start`` on, endless; with ``world > 1`` each rank takes its contiguous share
+    ``[rank·B/world, (rank+1)·B/world)`` of every global batch (DDP: the ranks' shares together are
+    the single-process batch)."""
+
+    def __init__(self, stream: BatchStream, start: int = 0, rank: int = 0, world: int = 1):
+        if stream.batch_size % world:
+            raise ValueError(f"batch size {stream.batch_size} is not divisible by the world size {world}")
+        self.stream, self.start, self.rank, self.world = stream, int(start), int(rank), int(world)
+
+    def __iter__(self):
+        b = self.start
+        k = self.stream.batch_size // self.world
+        while True:
+            yield self.stream.indices(b)[self.rank * k:(self.rank + 1) * k]
+            b += 1
+
+    def __len__(self):  # endless; DataLoader only needs it for len()
+        return 2**62
+
+
+def stream_loader(stream: BatchStream, start: int = 0, workers: int = 0, prefetch: int = 2, rank: int = 0,
+                  world: int = 1, pin_memory: bool = False) -> torch.utils.data.DataLoader:
+    """A DataLoader that streams ``stream``'s batches from disk from batch ``start`` on (workers
+    read and crop frames; nothing is cached, so memory is bounded by the batches in flight:
+    ``workers x prefetch`` batches plus one frame per worker, independent of the set size)."""
+    # own generator: creating the iterator must not draw from the global torch RNG (exact resume)
+    kw = dict(num_workers=workers, collate_fn=collate, pin_memory=pin_memory, generator=torch.Generator().manual_seed(0))
+    if workers > 0:
+        kw.update(prefetch_factor=prefetch, persistent_workers=True)
+    return torch.utils.data.DataLoader(stream.dataset, batch_sampler=StreamSampler(stream, start, rank, world), **kw)

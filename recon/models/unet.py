@@ -20,7 +20,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-__all__ = ["UNetGenerator"]
+__all__ = ["UNetGenerator", "PaperUNetGenerator", "build_generator"]
 
 
 def _norm(kind: str, ch: int) -> nn.Module:
@@ -108,3 +108,107 @@ class UNetGenerator(nn.Module):
             xp = F.pad(x, (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2), mode=mode)
             return self.forward(xp)[..., ph // 2:ph // 2 + H, pw // 2:pw // 2 + W]
         return self.forward(x)
+
+
+class PaperUNetGenerator(nn.Module):
+    """The released generator exactly (qilinsun/LearnedLargeFOV ``Train/models/networks.py``,
+    ``UnetGenerator`` with ``ngf=64``, instance norm without affine, dropout on, residual on).
+
+    Structure, outermost first (6 stride-2 convolutions; inputs multiples of 64):
+
+    - outermost block: 3x3 conv 3->64 (full resolution) + PReLU + 4x4/2 conv 64->64, the inner
+      blocks, then PReLU + x2 nearest upsample + 3x3 conv 128->64 + PReLU + 3x3 conv 64->3 + tanh;
+    - four blocks (64->128, 128->256, 256->512, 512->512): ``PReLU -> 4x4/2 conv -> IN``, the inner
+      blocks, ``PReLU -> x2 upsample -> 3x3 conv (2·inner -> outer) -> IN``, output concatenated with
+      the block's input; dropout 0.5 after the up path of the 512->512 block next to the innermost
+      one only;
+    - innermost block (512->512): ``PReLU -> 4x4/2 conv -> IN -> PReLU -> x2 upsample -> 3x3 conv ->
+      IN`` (instance norm on the innermost down conv too);
+    - one PReLU (a single slope) shared by all its uses inside a block; convolution biases on (the
+      released code sets ``use_bias`` for instance norm); PyTorch's default initialisation (the
+      released ``netG.apply(weights_init)`` is commented out);
+    - output ``clamp(x + G(x), -1, 1)`` (``learn_residual``).
+
+    Sizes: multiples of 64, at least 128 (the innermost instance norm needs more than a 1x1 map;
+    the paper trains on 512² crops, innermost 8x8). 21,461,897 parameters.
+
+    Inference: the released test script never calls ``eval()``, so its dropout stays on at test
+    time. :func:`recon.train.predict` calls ``eval()`` (deterministic estimates that a metric can
+    be reported for); ``inference_dropout=True`` keeps dropout on as released.
+    """
+
+    def __init__(self, in_channels: int = 3, ngf: int = 64, dropout: float = 0.5, inference_dropout: bool = False):
+        super().__init__()
+        if in_channels != 3:
+            raise ValueError("the released generator is RGB -> RGB (in_channels 3)")
+        self.config = dict(arch="paper", in_channels=in_channels, ngf=ngf, dropout=dropout,
+                           inference_dropout=inference_dropout, depth=6, residual=True)
+        self.inference_dropout = inference_dropout
+        # (outer, inner) channels from the innermost block outwards, as the released code builds them
+        self.block_channels = [(ngf * 8, ngf * 8), (ngf * 8, ngf * 8), (ngf * 4, ngf * 8), (ngf * 2, ngf * 4),
+                               (ngf, ngf * 2)]
+        inner = None
+        for i, (outer, inn) in enumerate(self.block_channels):
+            inner = _PaperBlock(outer, inn, inner, innermost=i == 0, dropout=dropout if i == 1 else 0.0)
+        self.inner = inner
+        self.prelu = nn.PReLU()
+        self.conv1 = nn.Conv2d(in_channels, ngf, 3, 1, 1)
+        self.conv2 = nn.Conv2d(ngf, ngf, 4, 2, 1)
+        self.up = nn.Upsample(scale_factor=2, mode="nearest")
+        self.conv_up = nn.Conv2d(2 * ngf, ngf, 3, 1, 1)
+        self.conv_up2 = nn.Conv2d(ngf, in_channels, 3, 1, 1)
+
+    multiple = 64
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.inference_dropout:
+            for m in self.modules():
+                if isinstance(m, nn.Dropout):
+                    m.train(True)
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.ndim != 4 or x.shape[1] != 3 or x.shape[-2] % 64 or x.shape[-1] % 64 or min(x.shape[-2:]) < 128:
+            raise ValueError(f"PaperUNetGenerator expects (N, 3, H, W) with H, W multiples of 64 and >= 128 (the "
+                             f"innermost instance norm needs a 2x2 map), got {tuple(x.shape)}; use forward_padded()")
+        p = self.prelu
+        h = self.conv2(p(self.conv1(x)))
+        h = self.inner(h)
+        h = torch.tanh(self.conv_up2(p(self.conv_up(self.up(p(h))))))
+        return torch.clamp(x + h, -1.0, 1.0)
+
+    forward_padded = UNetGenerator.forward_padded
+
+
+class _PaperBlock(nn.Module):
+    """One ``UnetSkipConnectionBlock`` (not outermost) of the released code; see PaperUNetGenerator."""
+
+    def __init__(self, outer: int, inner: int, sub: nn.Module | None, innermost: bool, dropout: float):
+        super().__init__()
+        self.prelu = nn.PReLU()
+        self.down = nn.Conv2d(outer, inner, 4, 2, 1, bias=True)
+        self.norm = nn.InstanceNorm2d(inner)            # affine=False: no parameters
+        self.sub = sub
+        self.up = nn.Upsample(scale_factor=2, mode="nearest")
+        self.conv = nn.Conv2d(inner if innermost else 2 * inner, outer, 3, 1, 1)
+        self.drop = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        p = self.prelu
+        h = self.norm(self.down(p(x)))
+        if self.sub is not None:
+            h = self.sub(h)
+        h = self.drop(self.norm(self.conv(self.up(p(h)))))
+        return torch.cat([h, x], dim=1)
+
+
+def build_generator(arch: str = "ours", **kw) -> nn.Module:
+    """``arch="paper"``: :class:`PaperUNetGenerator` (keywords ``dropout``, ``inference_dropout``);
+    ``"ours"``: :class:`UNetGenerator` (all its keywords)."""
+    if arch == "paper":
+        return PaperUNetGenerator(dropout=kw.get("dropout", 0.5), inference_dropout=kw.get("inference_dropout", False))
+    if arch == "ours":
+        kw = {k: v for k, v in kw.items() if k not in ("inference_dropout",)}
+        return UNetGenerator(**kw)
+    raise ValueError(f"generator arch must be 'paper' or 'ours', got {arch!r}")

@@ -5,14 +5,18 @@ Layout and state-dict keys are those of ``torchvision.models.vgg19().features``:
 / ``features.N.bias`` for the 16 convolutions at indices
 ``0, 2, 5, 7, 10, 12, 14, 16, 19, 21, 23, 25, 28, 30, 32, 34`` (a full torchvision state dict, with its
 ``classifier.*`` keys, loads too; they are ignored). Layer names: ``conv3_3`` is ``features.14``;
-its ReLU output (``features.15``) is what :meth:`VGG19Features.forward` returns for ``"conv3_3"``.
+its ReLU output (``features.15``) is what :meth:`VGG19Features.forward` returns for ``"conv3_3"``;
+``"conv3_3_pre"`` (any ``<conv>_pre``) is the convolution's output before its ReLU (``features.14``:
+what the released code's ``features[0..14]``, misnamed ``conv_3_2_layer``, returns).
 
 Weights: from a local file (``torch.save`` of such a state dict; e.g. ``vgg19-dcbb9e9d.pth``); no
 download is attempted. Without a file the network is randomly initialised (Kaiming) and a
 :class:`VGGWeightsWarning` says so: random VGG features still define a valid (weaker) perceptual
 loss, as used in the tests.
 
-Input: RGB in [0, 1], normalised inside with the ImageNet mean/std that the weights expect.
+Input: RGB in [0, 1], normalised inside with the ImageNet mean/std that the weights expect
+(``normalize=True``, ours); ``normalize=False`` passes the input unchanged (the released code feeds
+the network's [-1, 1] images straight in: its ``normalize()`` is never called).
 """
 
 from __future__ import annotations
@@ -42,10 +46,11 @@ def _layer_names() -> dict[str, int]:
     return names
 
 
-#: layer name -> index in ``features`` whose output is returned (ReLU after the named conv).
-VGG19_LAYERS = _layer_names()
+_RELU_LAYERS = _layer_names()
 #: indices of the convolutions in ``features``.
-VGG19_CONV_INDICES = tuple(i - 1 for n, i in VGG19_LAYERS.items() if n.startswith("conv"))
+VGG19_CONV_INDICES = tuple(i - 1 for n, i in _RELU_LAYERS.items() if n.startswith("conv"))
+#: layer name -> index in ``features`` whose output is returned (ReLU after the named conv; ``*_pre``: the conv).
+VGG19_LAYERS = {**_RELU_LAYERS, **{f"{n}_pre": i - 1 for n, i in _RELU_LAYERS.items() if n.startswith("conv")}}
 
 
 class VGGWeightsWarning(UserWarning):
@@ -64,8 +69,10 @@ class VGG19Features(nn.Module):
     MEAN = (0.485, 0.456, 0.406)
     STD = (0.229, 0.224, 0.225)
 
-    def __init__(self, layers=("conv3_3",), weights_path: str | Path | None = None, seed: int = 0):
+    def __init__(self, layers=("conv3_3",), weights_path: str | Path | None = None, seed: int = 0,
+                 normalize: bool = True):
         super().__init__()
+        self.normalize = bool(normalize)
         unknown = [n for n in layers if n not in VGG19_LAYERS]
         if unknown or not layers:
             raise ValueError(f"unknown VGG19 layers {unknown}; valid: {sorted(VGG19_LAYERS)}")
@@ -122,7 +129,7 @@ class VGG19Features(nn.Module):
         return super().train(False)
 
     def forward(self, x01: torch.Tensor) -> dict[str, torch.Tensor]:
-        h = (x01 - self.mean) / self.std
+        h = (x01 - self.mean) / self.std if self.normalize else x01
         out, wanted = {}, {VGG19_LAYERS[n]: n for n in self.layers}
         for i, layer in enumerate(self.features):
             h = layer(h)
