@@ -1,7 +1,8 @@
 """Reconstruction on a small simulated set through the folded 3 mm thin-plate lens (FAST renderer):
-capture vs Wiener vs cross-channel TV vs a briefly CPU-trained plain U-Net, by ``recon.eval``.
+capture vs Wiener vs Wiener per ring vs cross-channel TV vs a briefly CPU-trained plain U-Net and a
+WGAN-GP, by ``recon.eval``.
 
-    python benchmarks/recon_3mm.py [--steps 200] [--generate-limit N] [--base-channels 16] [--depth 4] [--no-train]
+    python benchmarks/recon_3mm.py [--steps 200] [--gan-steps 100] [--generate-limit N] [--base-channels 16] [--depth 4] [--no-train]
 
 Steps (each an ordinary command line, recorded verbatim in the outputs):
 
@@ -11,8 +12,12 @@ Steps (each an ordinary command line, recorded verbatim in the outputs):
    image 0.75 / 0 / 0.25. Resumable: a finished set is reused.
 2. ``python -m recon.train out/recon_3mm/unet_3mm.toml --restart``: a plain U-Net (L1 loss) on random
    128x128 crops of the train captures (the captures are already noisy, so no extra noise augmentation).
-3. ``python -m recon.eval --data out/dataset-recon-3mm --method capture,wiener,tv --checkpoint ...``:
-   the full 256x256 test captures (Wiener γ fitted on train samples; TV with recon's default weights).
+3. ``python -m recon.train out/recon_3mm/gan_3mm.toml --restart``: the same U-Net (ours) with the
+   WGAN-GP critic (ours, ``critic.base_channels`` = the U-Net's), 5 critic steps on one shared batch
+   per G step, content loss L1 (no VGG: the ImageNet weights are not available offline);
+4. ``python -m recon.eval --data out/dataset-recon-3mm --method capture,wiener,wiener_rings,tv --checkpoint ...``:
+   the full 256x256 test captures (Wiener γ fitted on train samples; TV with recon's default weights;
+   the baselines rotate the +x PSFs to each azimuth).
 
 Writes benchmarks/results/recon_3mm.json and benchmarks/results/recon_3mm.md (through simcapture.io):
 mean ± population std over test images of PSNR / SSIM (linear and sRGB, data_range 1), and the margin
@@ -42,18 +47,32 @@ from simcapture import io  # noqa: E402
 DATASET_CONFIG = "configs/dataset/recon_3mm.toml"
 DATA = "out/dataset-recon-3mm"
 WORK = "out/recon_3mm"
-METRICS = ("psnr_linear", "ssim_linear", "psnr_srgb", "ssim_srgb")
+METRICS = ("psnr_linear", "ssim_linear", "ssim_linear_gauss", "psnr_srgb", "ssim_srgb", "ssim_srgb_gauss")
 
 
-def _train_toml(steps: int, base: int, depth: int, batch: int, lr: float, crop: int) -> str:
-    return f"""# written by benchmarks/recon_3mm.py: plain U-Net, L1, CPU-sized
-method = "unet"
+def _train_toml(steps: int, base: int, depth: int, batch: int, lr: float, crop: int, gan: bool = False,
+                threads: int = 1) -> str:
+    name = "gan_3mm" if gan else "unet_3mm"
+    gan_part = f"""[critic]
+arch = "ours"
+base_channels = {base}
+n_layers = 3
+[loss]
+l1 = 1.0
+adversarial = 0.01
+n_critic = 5
+critic_batches = "shared"
+""" if gan else """[loss]
+l1 = 1.0
+"""
+    return f"""# written by benchmarks/recon_3mm.py: {'WGAN-GP + L1' if gan else 'plain U-Net, L1'}, CPU-sized
+method = "{'gan' if gan else 'unet'}"
 [run]
-name = "unet_3mm"
-out_dir = "{WORK}/unet_3mm"
+name = "{name}"
+out_dir = "{WORK}/{name}"
 steps = {steps}
 device = "cpu"
-num_threads = 2
+num_threads = {threads}
 log_every = 25
 val_every = {steps}
 ckpt_every = {steps}
@@ -69,9 +88,7 @@ val_split = "test"
 base_channels = {base}
 depth = {depth}
 dropout = 0.0
-[loss]
-l1 = 1.0
-[optim]
+{gan_part}[optim]
 lr = {lr}
 decay_start = {max(1, (2 * steps) // 3)}
 """
@@ -127,13 +144,16 @@ def markdown(summary: dict, meta: dict) -> str:
              f"ISO {meta['iso']}, {meta['exposure_s']} s, sensor noise on. PSNR [dB] / SSIM with data_range = 1, "
              "estimates clipped to [0, 1]; mean ± population std over test images. Margin = mean ± std of the "
              "per-image difference to the capture (paired); `k/n` = images where the method beats the capture.", "",
-             "| method | PSNR lin | SSIM lin | PSNR sRGB | SSIM sRGB |", "|---|---|---|---|---|"]
+             "SSIM: skimage's 7x7 uniform window; SSIM G11: the released code's 11x11 Gaussian window (σ 1.5).", "",
+             "| method | PSNR lin | SSIM lin | SSIM lin G11 | PSNR sRGB | SSIM sRGB | SSIM sRGB G11 |",
+             "|---|---|---|---|---|---|---|"]
     for m in order:
         s = summary[m]
         lines.append(f"| {m} | " + " | ".join(
             f"{s[k][0]:.{2 if 'psnr' in k else 4}f} ± {s[k][1]:.{2 if 'psnr' in k else 4}f}" for k in METRICS) + " |")
     lines += ["", "Margins over the capture:", "",
-              "| method | ΔPSNR lin | ΔSSIM lin | ΔPSNR sRGB | ΔSSIM sRGB |", "|---|---|---|---|---|"]
+              "| method | ΔPSNR lin | ΔSSIM lin | ΔSSIM lin G11 | ΔPSNR sRGB | ΔSSIM sRGB | ΔSSIM sRGB G11 |",
+              "|---|---|---|---|---|---|---|"]
     for m in order:
         if m == "capture":
             continue
@@ -147,6 +167,8 @@ def markdown(summary: dict, meta: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--gan-steps", type=int, default=100, help="WGAN-GP generator steps (0: no GAN)")
+    p.add_argument("--methods", default="capture,wiener,wiener_rings,tv", help="recon.eval baselines")
     p.add_argument("--base-channels", type=int, default=16)
     p.add_argument("--depth", type=int, default=4)
     p.add_argument("--batch", type=int, default=4)
@@ -195,10 +217,20 @@ def main(argv=None) -> int:
         ckpt = ["--checkpoint", f"{WORK}/unet_3mm/checkpoints/last.pt"]
         result["unet"] = {"base_channels": a.base_channels, "depth": a.depth, "steps": a.steps, "batch": a.batch,
                           "lr": a.lr, "crop_px": a.crop, "loss": "L1", "noise_sigma_augment": 0.0}
+        if a.gan_steps:
+            gcfg = work / "gan_3mm.toml"
+            with io.atomic_path(gcfg) as tmp:
+                tmp.write_text(_train_toml(a.gan_steps, a.base_channels, a.depth, a.batch, a.lr, a.crop, gan=True))
+            result["gan_config"] = gcfg.read_text()
+            result["commands"]["train_gan"] = _run([py, "-m", "recon.train", str(gcfg.relative_to(ROOT)), "--restart",
+                                                    "--no-progress"], work / "train_gan.log")
+            ckpt += ["--checkpoint", f"{WORK}/gan_3mm/checkpoints/last.pt"]
+            result["gan"] = {"steps": a.gan_steps, "critic": "ours, base = U-Net base, n_layers 3", "n_critic": 5,
+                             "critic_batches": "shared", "content": "L1", "adversarial_weight": 0.01}
 
     eval_out = f"{WORK}/eval{tag}"
     result["commands"]["eval"] = _run(
-        [py, "-m", "recon.eval", "--data", DATA, "--method", "capture,wiener,tv", *ckpt, "--out", eval_out,
+        [py, "-m", "recon.eval", "--data", DATA, "--method", a.methods, *ckpt, "--out", eval_out,
          "--worst-k", "2", *shlex.split(a.eval_extra)], work / f"eval{tag}.log")
     summary = summarise(_per_image(ROOT / eval_out / "per_image.csv"))
     result["summary"] = summary

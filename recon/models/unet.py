@@ -189,6 +189,7 @@ class _PaperBlock(nn.Module):
         self.prelu = nn.PReLU()
         self.down = nn.Conv2d(outer, inner, 4, 2, 1, bias=True)
         self.norm = nn.InstanceNorm2d(inner)            # affine=False: no parameters
+        self.norm_up = nn.InstanceNorm2d(outer)         # the released code reuses its in_norm here (same op)
         self.sub = sub
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
         self.conv = nn.Conv2d(inner if innermost else 2 * inner, outer, 3, 1, 1)
@@ -199,7 +200,7 @@ class _PaperBlock(nn.Module):
         h = self.norm(self.down(p(x)))
         if self.sub is not None:
             h = self.sub(h)
-        h = self.drop(self.norm(self.conv(self.up(p(h)))))
+        h = self.drop(self.norm_up(self.conv(self.up(p(h)))))
         return torch.cat([h, x], dim=1)
 
 
