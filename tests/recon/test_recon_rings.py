@@ -131,3 +131,32 @@ def test_context_and_angular_pad_follow_the_psf_support():
     img = ndimage.gaussian_filter(np.random.default_rng(0).random((1, 128, 128)), (0, 2.0, 2.0))
     err = [np.abs(process_rings(img, lay) - img)[:, 8:-8, 8:-8].max() for lay in (L, small)]
     assert err[0] < 1e-2 and err[0] <= err[1] + 1e-3, err
+
+
+@pytest.mark.parametrize("size", [21, 81])
+def test_rings_match_global_wiener_on_a_shift_invariant_psf(size):
+    """Issue 15 reported rings 1.9 dB (21 px PSF) and 2.9 dB (81 px) below global Wiener with the fixed
+    12 px context (its setup is not recorded). Here (128², half the energy in a disc of radius
+    size/2 - 1, σ 0.002 noise, γ 1e-3) rings with the support-sized context are not below global
+    Wiener: 21 px: global 33.17, rings 35.12 dB; 81 px: 33.12, 35.30 dB (the fixed 12 px context gave
+    35.12 / 35.13 dB in this setup: it does not reproduce the reported loss)."""
+    import torch
+    from scipy import ndimage
+
+    from recon.baselines import wiener_deconvolve
+    from recon.psfmap import PSFMap, _disc, apply_psf_map
+
+    N, c = 128, 63.5
+    rng = np.random.default_rng(0)
+    gt = ndimage.gaussian_filter(rng.random((3, N, N)), (0, 1.5, 1.5))
+    gt = (gt - gt.min()) / (gt.max() - gt.min()) * 0.8 + 0.1
+    d = _disc(size / 2 - 1, size)
+    yy, xx = np.mgrid[0:size, 0:size] - size // 2
+    g = np.exp(-(xx**2 + yy**2) / (2 * 0.8**2))
+    p = 0.5 * g / g.sum() + 0.5 * d / d.sum()
+    pm = PSFMap((c, c), np.array([0.0]), np.stack([p] * 3)[None])
+    cap = np.moveaxis(apply_psf_map(np.moveaxis(gt, 0, -1), pm), -1, 0) + 0.002 * rng.standard_normal(gt.shape)
+    psnr = lambda e: 10 * np.log10(1 / np.mean((np.clip(e, 0, 1) - gt) ** 2))  # noqa: E731
+    glob = psnr(wiener_deconvolve(torch.tensor(cap), torch.tensor(p), 1e-3).numpy())
+    rings = psnr(wiener_rings(cap, pm, 1e-3))
+    assert rings > glob - 0.5 and rings > psnr(cap) + 5, (rings, glob)
