@@ -47,6 +47,7 @@ __all__ = [
     "read_psf_map",
     "apply_psf_map",
     "rotate_psf",
+    "angular_weight",
     "angular_weights",
     "anisotropy_px",
     "PSF_DIR",
@@ -99,18 +100,7 @@ class PSFMap:
         Returns shape ``(K,) + radius_px.shape``, summing to 1 over K.
         """
         r = np.asarray(radius_px, dtype=np.float64)
-        rk = self.field_radius_px
-        K = len(rk)
-        w = np.zeros((K,) + r.shape)
-        if K == 1:
-            w[0] = 1.0
-            return w
-        rc = np.clip(r, rk[0], rk[-1])
-        j = np.clip(np.searchsorted(rk, rc, side="right") - 1, 0, K - 2)
-        t = (rc - rk[j]) / (rk[j + 1] - rk[j])
-        for k in range(K):
-            w[k] = np.where(j == k, 1.0 - t, 0.0) + np.where(j + 1 == k, t, 0.0)
-        return w
+        return np.stack([self.radial_weight(r, k) for k in range(len(self.field_radius_px))])
 
     def psf_at(self, radius_px: float, azimuth_rad: float = 0.0) -> np.ndarray:
         """The PSF (C, h, w) interpolated at one field radius, rotated to ``azimuth_rad`` (0: +x)."""
@@ -152,24 +142,39 @@ class PSFMap:
             c[key] = rotate_psf(self.psfs[k], 2 * np.pi * j / n)
         return c[key]
 
+    def radial_weight(self, radius_px: np.ndarray, k: int) -> np.ndarray:
+        """Row ``k`` of :meth:`weights` alone (a hat function of the field radius, clamped at the ends)."""
+        r, rk = np.asarray(radius_px, dtype=np.float64), self.field_radius_px
+        if len(rk) == 1:
+            return np.ones(r.shape)
+        rc = np.clip(r, rk[0], rk[-1])
+        w = np.zeros(r.shape)
+        if k > 0:
+            m = (rc > rk[k - 1]) & (rc <= rk[k])
+            w[m] = ((rc - rk[k - 1]) / (rk[k] - rk[k - 1]))[m]
+        if k < len(rk) - 1:
+            m = (rc >= rk[k]) & (rc < rk[k + 1])
+            w[m] = ((rk[k + 1] - rc) / (rk[k + 1] - rk[k]))[m]
+        return w
+
     def pieces(self, shape: tuple[int, int], n_azimuths: int | None = None):
-        """The blur model of an (H, W) image as ``[(weight (H, W), psf (C, s, s)), ...]``: the
-        bilinear (radius, azimuth) weights of every sampled PSF and its rotated copy; weights sum to
-        1 at every pixel. ``n_azimuths`` None: :meth:`n_azimuths`."""
+        """The blur model of an (H, W) image as ``(weight (H, W), psf (C, s, s))`` pairs, generated
+        one at a time (memory: one weight map, not K·n): the bilinear (radius, azimuth) weight of
+        every sampled PSF rotated to every sampled azimuth; the weights sum to 1 at every pixel.
+        ``n_azimuths`` None: :meth:`n_azimuths`. ``s = max(h, w)`` for every piece when n > 1."""
         n = self.n_azimuths() if n_azimuths is None else int(n_azimuths)
         if n < 1:
             raise ValueError(f"n_azimuths must be >= 1, got {n}")
-        wr = self.weights(self.radius_grid(shape))
-        wa = angular_weights(self.azimuth_grid(shape), n)
-        out = []
+        r = self.radius_grid(shape)
+        theta = self.azimuth_grid(shape) if n > 1 else None
         for k in range(len(self.field_radius_px)):
-            if not np.any(wr[k] > 0):
+            wr = self.radial_weight(r, k)
+            if not np.any(wr > 0):
                 continue
             for j in range(n):
-                w = wr[k] * wa[j]
+                w = wr if n == 1 else wr * angular_weight(theta, j, n)
                 if np.any(w > 0):
-                    out.append((w, self.rotated(k, j, n)))
-        return out
+                    yield w, self.rotated(k, j, n)
 
     def support_radius_px(self, energy: float = 0.9) -> float:
         """Largest (over PSFs and channels) radius around the centre pixel holding ``energy`` of |psf|."""
@@ -251,18 +256,18 @@ def rotate_psf(psf: np.ndarray, theta_rad: float) -> np.ndarray:
     return out * (sums / np.where(new != 0, new, 1.0))[:, None, None]
 
 
-def angular_weights(theta: np.ndarray, n: int) -> np.ndarray:
-    """Periodic linear-interpolation weights (n,) + theta.shape of the azimuths 2πj/n at ``theta``."""
+def angular_weight(theta: np.ndarray, j: int, n: int) -> np.ndarray:
+    """Periodic linear-interpolation (hat) weight of azimuth 2πj/n at ``theta`` (rad)."""
     theta = np.asarray(theta, dtype=np.float64)
     if n == 1:
-        return np.ones((1,) + theta.shape)
-    u = np.mod(theta, 2 * np.pi) / (2 * np.pi / n)
-    j0 = np.floor(u).astype(int) % n
-    f = u - np.floor(u)
-    w = np.zeros((n,) + theta.shape)
-    for j in range(n):
-        w[j] = np.where(j0 == j, 1.0 - f, 0.0) + np.where((j0 + 1) % n == j, f, 0.0)
-    return w
+        return np.ones(theta.shape)
+    d = np.abs(np.mod(theta - 2 * np.pi * j / n + np.pi, 2 * np.pi) - np.pi)   # distance in [0, π]
+    return np.clip(1.0 - d / (2 * np.pi / n), 0.0, 1.0)
+
+
+def angular_weights(theta: np.ndarray, n: int) -> np.ndarray:
+    """All n hat weights, shape (n,) + theta.shape; they sum to 1."""
+    return np.stack([angular_weight(theta, j, n) for j in range(n)])
 
 
 def anisotropy_px(psf: np.ndarray) -> float:

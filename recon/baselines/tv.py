@@ -216,7 +216,7 @@ def tv_psf_map(image, psf_map, radius_px: float | None = None, n_azimuths: int |
     results blended with the periodic angular weights of :meth:`recon.psfmap.PSFMap.pieces`. For a
     rotationally symmetric map (``n_azimuths() == 1``) this is one plain :func:`tv_deconvolve`.
     ``image`` (C, H, W); keyword arguments as :func:`tv_deconvolve`."""
-    from ..psfmap import angular_weights
+    from ..psfmap import angular_weight
 
     image, _ = _check(image, psf_map.psfs[0])
     H, W = image.shape[-2:]
@@ -226,9 +226,10 @@ def tv_psf_map(image, psf_map, radius_px: float | None = None, n_azimuths: int |
     n = psf_map.n_azimuths() if n_azimuths is None else int(n_azimuths)
     if n == 1:
         return tv_deconvolve(image, torch.as_tensor(psf_map.psf_at(radius_px)), **tv_kwargs).image
-    wa = torch.as_tensor(angular_weights(psf_map.azimuth_grid((H, W)), n), dtype=image.dtype)
+    theta = psf_map.azimuth_grid((H, W))
     out = torch.zeros_like(image)
     for j in range(n):
         psf = torch.as_tensor(psf_map.psf_at(radius_px, 2 * math.pi * j / n))
-        out += wa[j] * tv_deconvolve(image, psf, **tv_kwargs).image
+        w = torch.as_tensor(angular_weight(theta, j, n), dtype=image.dtype)
+        out += w * tv_deconvolve(image, psf, **tv_kwargs).image
     return out

@@ -168,13 +168,13 @@ def wiener_psf_map(image, psf_map: PSFMap, gamma=1e-3, pad_mode: str = "reflect"
         if (g < 0).any() or not torch.isfinite(g).all():
             raise ValueError(f"gamma must be finite and >= 0, got {gamma}")
         gs.append(g[:, None, None] if g.ndim == 1 else g)
-    pieces = psf_map.pieces(tuple(image.shape[-2:]), n_azimuths)
-    s = max(max(p.shape[-2:]) for _, p in pieces)
+    n = psf_map.n_azimuths() if n_azimuths is None else int(n_azimuths)
+    s = max(psf_map.psfs.shape[-2:])
     pad = (0, 0) if pad_mode == "wrap" else ((pad_px if pad_px is not None else s // 2 + 1),) * 2
     xp = pad_image(image, pad, pad_mode)
     Y = torch.fft.fft2(xp)
     out = image.new_zeros((len(gs),) + tuple(image.shape))
-    for w, psf in pieces:
+    for w, psf in psf_map.pieces(tuple(image.shape[-2:]), n):
         Hf = psf2otf(torch.as_tensor(psf, dtype=image.dtype), xp.shape[-2:])
         num, H2 = torch.conj(Hf) * Y, Hf.real**2 + Hf.imag**2
         wt = torch.as_tensor(w, dtype=image.dtype)
