@@ -129,3 +129,37 @@ def test_cli_errors(tmp_path, small_set, capsys):
     bad.write_bytes(b"junk")
     assert main(["--data", str(small_set), "--method", "capture", "--checkpoint", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "cannot be read" in capsys.readouterr().err
+
+
+def test_cli_fit_samples_and_leak_warning(tmp_path, small_set, capsys):
+    """--fit-samples (documented, missing from the CLI before issue 15) reaches the γ fit; a set
+    whose splits share a source image is flagged in the summary."""
+    import json
+    import shutil
+
+    import recon.eval as ev
+
+    seen = {}
+    orig = ev._fit_gamma
+
+    def spy(root, records, psf_map, n, n_azimuths=None):
+        seen["n"] = n
+        return orig(root, records, psf_map, n, n_azimuths)
+
+    ev._fit_gamma = spy
+    try:
+        assert main(["--data", str(small_set), "--method", "capture,wiener", "--fit-samples", "2",
+                     "--out", str(tmp_path / "o"), "--worst-k", "1"]) == 0
+    finally:
+        ev._fit_gamma = orig
+    assert seen["n"] == 2
+    md = (tmp_path / "o" / "summary.md").read_text()
+    assert "SSIM (G11)" in md and "fitted on train samples" in md and "leakage" not in md
+    root = tmp_path / "leaky"
+    shutil.copytree(small_set, root)
+    recs = [json.loads(ln) for ln in (root / "manifest.jsonl").read_text().splitlines()]
+    test_src = next(r["source"] for r in recs if r["split"] == "test")
+    next(r for r in recs if r["split"] == "train")["source"] = test_src
+    (root / "manifest.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    assert main(["--data", str(root), "--method", "capture", "--out", str(tmp_path / "o2"), "--worst-k", "1"]) == 0
+    assert "train/test leakage" in (tmp_path / "o2" / "summary.md").read_text()
