@@ -34,7 +34,8 @@ from .psfmap import PSFMap, ThinPlateLikePSF, apply_psf_map, make_psf_map, write
 __all__ = ["SyntheticConfig", "make_synthetic_dataset", "SOURCE_IMAGES", "file_record", "split_sources"]
 
 #: colour images bundled with scikit-image (no download).
-SOURCE_IMAGES = ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field", "retina")
+SOURCE_IMAGES = ("astronaut", "coffee", "chelsea", "rocket", "immunohistochemistry", "hubble_deep_field", "retina",
+                 "stereo_motorcycle")
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,8 @@ def _load_source(name: str) -> np.ndarray:
     import skimage.data
 
     img = getattr(skimage.data, name)()
+    if isinstance(img, tuple):             # stereo_motorcycle: (left, right, disparity); the left view
+        img = img[0]
     if img.ndim != 3 or img.shape[2] < 3:
         raise ValueError(f"source image {name!r} is not an RGB image (shape {img.shape})")
     return img[..., :3].astype(np.float64) / 255.0

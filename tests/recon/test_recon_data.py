@@ -117,7 +117,7 @@ def test_no_source_image_in_two_splits_synthetic(counts, tmp_path):
     assert len(flat) == len(set(flat)) == len(SOURCE_IMAGES)       # disjoint, every source used
     assert set(groups) == {k for k, n in zip(("train", "val", "test"), counts) if n}
     if counts == (32, 0, 8):
-        assert len(groups["train"]) == 5 and len(groups["test"]) == 2  # in proportion 4:1
+        assert len(groups["train"]) == 6 and len(groups["test"]) == 2  # 8 sources, 4:1 (1 + 4.8 / 1 + 1.2, rounded)
     with pytest.raises(ValueError, match="disjoint"):
         split_sources(SOURCE_IMAGES[:2], {"train": 1, "val": 1, "test": 1}, 0)
 

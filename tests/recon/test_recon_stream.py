@@ -1,5 +1,6 @@
 """Training streams from disk: memory bounded by the batch, not the set (issue 15), measured as the
-peak RSS growth of a process that draws every frame of a set larger than the budget once; the
+growth of the resident set (sampled after every batch, its maximum against the value after the
+first batch) of a process that draws every frame of a set larger than the budget once; the
 frame cache (what training used before) grows with the set. Also the DataLoader stream equals the
 in-process batches (workers or not) and DDP (gloo, world size 2, CPU) equals one process."""
 
@@ -39,8 +40,12 @@ def big_set(tmp_path_factory):
 
 
 _PROBE = textwrap.dedent("""
-    import resource, sys, json, torch
+    import os, sys, json, torch
     torch.set_num_threads(1)
+    page = os.sysconf("SC_PAGE_SIZE")
+    def rss_mb():   # resident set now (ru_maxrss would also hold import-time transients)
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * page / 2**20
     from recon.data import BatchStream, CaptureDataset, stream_loader
     root, cache, workers = sys.argv[1], sys.argv[2] == "1", int(sys.argv[3])
     ds = CaptureDataset(root, "train", crop_px=64, cache=cache, noise_sigma=0.0)
@@ -48,12 +53,13 @@ _PROBE = textwrap.dedent("""
     it = iter(stream_loader(stream, 0, workers=workers, prefetch=2)) if not cache else None
     get = (lambda b: next(it)) if it is not None else stream.batch
     get(0)
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss0 = rss_mb()
     n = len(ds) // 4
+    peak = rss0
     for b in range(1, n):
         get(b)
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"growth_mb": (rss1 - rss0) / 1024, "batches": n}))
+        peak = max(peak, rss_mb())
+    print(json.dumps({"growth_mb": peak - rss0, "batches": n}))
 """)
 
 
@@ -70,7 +76,7 @@ def test_streaming_memory_is_bounded_by_the_batch_not_the_set(big_set):
     assert set_mb > 3 * BUDGET_MB
     stream = _growth(big_set, cache=False)
     cached = _growth(big_set, cache=True)
-    print(f"set {set_mb:.1f} MB: peak RSS growth streaming {stream:.1f} MB, frame cache {cached:.1f} MB")
+    print(f"set {set_mb:.1f} MB: resident-set growth streaming {stream:.1f} MB, frame cache {cached:.1f} MB")
     assert stream < BUDGET_MB, stream
     assert cached > 0.8 * set_mb, cached        # the probe sees the cache: the measurement can fail
 
