@@ -108,7 +108,6 @@ def test_mismatched_sizes_and_nan_and_small_images(small_set, tmp_path):
 @pytest.mark.parametrize("counts", [(6, 0, 3), (32, 0, 8), (20, 4, 4), (2, 1, 1)])
 def test_no_source_image_in_two_splits_synthetic(counts, tmp_path):
     """Issue 15: the synthetic set cycled 7 sources over all splits (every test source was in train)."""
-    from recon.data import split_leaks
     from recon.synthetic import SOURCE_IMAGES, split_sources
 
     n_train, n_val, n_test = counts
