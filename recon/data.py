@@ -1,7 +1,10 @@
 """Reading the dataset layout (docs/ARCHITECTURE.md, "Dataset layout") for training and evaluation.
 
-``OUT/manifest.jsonl`` holds one JSON record per line; the last record of a ``sample_id`` wins and
-only ``status == "done"`` records are used. Each sample folder has ``capture_rgb.exr`` (linear
+``OUT/manifest.jsonl`` holds one JSON record per line; the last record of a ``sample_id`` wins (in
+the position where that sample was first seen) and only ``status == "done"`` records are used. A
+torn (unparsable) *last* line, which a job killed mid-append leaves, is ignored with a warning
+(docs/ARCHITECTURE.md); an unparsable line elsewhere is an error. The parsing is simcapture's
+(:func:`simcapture.dataset.manifest.read_manifest`). Each sample folder has ``capture_rgb.exr`` (linear
 camera RGB after the ISP) and ``gt_rgb.exr`` (aligned ground truth on the same grid).
 
 :class:`CaptureDataset` yields ``(capture, gt)`` pairs as float32 tensors ``(3, h, w)`` in linear
@@ -21,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["DatasetError", "Sample", "read_manifest", "load_sample", "CaptureDataset", "BatchStream",
-           "CAPTURE_FILE", "GT_FILE"]
+__all__ = ["DatasetError", "Sample", "read_manifest", "split_leaks", "source_key", "load_sample", "CaptureDataset", "BatchStream",
+           "StreamSampler", "stream_loader", "collate", "CAPTURE_FILE", "GT_FILE"]
 
 CAPTURE_FILE = "capture_rgb.exr"
 GT_FILE = "gt_rgb.exr"
@@ -44,7 +47,15 @@ class Sample:
 
 
 def read_manifest(root: str | Path) -> dict[str, dict]:
-    """The manifest's records keyed by ``sample_id`` (last record wins), in first-seen order."""
+    """The manifest's records keyed by ``sample_id`` (last record wins), in first-seen order.
+
+    A torn last line is ignored (:class:`UserWarning`); any other unparsable line raises
+    :class:`DatasetError`."""
+    import warnings
+
+    from simcapture.dataset.manifest import latest_records
+    from simcapture.dataset.manifest import read_manifest as _read_lines
+
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"data folder {str(root)!r} does not exist")
@@ -54,19 +65,34 @@ def read_manifest(root: str | Path) -> dict[str, dict]:
             f"data folder {str(root)!r} has no manifest.jsonl: expected the dataset layout of "
             f"docs/ARCHITECTURE.md (OUT/manifest.jsonl + OUT/samples/<id>/), e.g. from "
             f"'python -m simcapture.dataset generate' or 'python -m recon.synthetic'")
-    records: dict[str, dict] = {}
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{str(path)!r} line {lineno} is not valid JSON: {exc}") from None
-        if not isinstance(rec, dict) or "sample_id" not in rec:
-            raise DatasetError(f"{str(path)!r} line {lineno}: a record needs a 'sample_id' field")
-        records.pop(rec["sample_id"], None)
-        records[rec["sample_id"]] = rec
-    return records
+    lines, problems = _read_lines(path)
+    torn = [p for p in problems if p.startswith("torn last line")]
+    bad = [p for p in problems if not p.startswith("torn last line")]
+    if bad:
+        raise DatasetError(f"{str(path)!r}: {bad[0]}" + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
+                           + "; a record needs a 'sample_id' field and one whole JSON object per line")
+    for p in torn:
+        warnings.warn(f"ignoring the {p} (a job killed during an append)", UserWarning, stacklevel=2)
+    return latest_records(lines)
+
+
+def source_key(record: dict) -> str:
+    """What identifies a record's source image: its ``sha256`` (simcapture's job and
+    recon.synthetic both record one), else its path or name."""
+    src = record.get("source") or {}
+    if isinstance(src, dict):
+        return str(src.get("sha256") or src.get("path") or src.get("image") or "")
+    return str(src)
+
+
+def split_leaks(records) -> dict[str, list[str]]:
+    """``{source key: [splits]}`` for every source image whose done samples fall in more than one
+    split (train/test leakage); empty for a clean set."""
+    seen: dict[str, set] = {}
+    for r in (records.values() if isinstance(records, dict) else records):
+        if r.get("status") == "done" and source_key(r):
+            seen.setdefault(source_key(r), set()).add(r.get("split"))
+    return {k: sorted(v) for k, v in seen.items() if len(v) > 1}
 
 
 def _read_rgb(path: Path) -> np.ndarray:
@@ -115,6 +141,10 @@ class CaptureDataset(torch.utils.data.Dataset):
         Base seed; item ``i`` of epoch ``e`` uses ``default_rng([seed, e, i])``.
     augment : bool
         False: centre crop, no flips, no noise (validation).
+    cache : bool
+        Keep every loaded frame in RAM (small sets, evaluation). False (what training uses):
+        each item reads its frame from disk and keeps only the crop, so memory does not grow
+        with the set.
 
     Items are dicts ``{"capture": (3,h,w), "gt": (3,h,w), "sample_id": str, "origin_yx": (y, x)}``.
     """
@@ -188,7 +218,10 @@ class CaptureDataset(torch.utils.data.Dataset):
                 "gt": torch.from_numpy(gt).permute(2, 0, 1).contiguous(),
                 "sample_id": s.sample_id, "origin_yx": (y0, x0)}
 
-    def __getitem__(self, index: int) -> dict:
+    def __getitem__(self, index) -> dict:
+        """``dataset[i]`` (current epoch) or ``dataset[(i, epoch)]`` (what :class:`StreamSampler` yields)."""
+        if isinstance(index, tuple):
+            return self.item(int(index[0]), int(index[1]))
         return self.item(index, self.epoch)
 
 
@@ -210,12 +243,52 @@ class BatchStream:
             self._perm = {epoch: np.random.default_rng([self.seed, 7919, epoch]).permutation(len(self.dataset))}
         return self._perm[epoch]
 
-    def batch(self, b: int) -> dict:
+    def indices(self, b: int) -> list[tuple[int, int]]:
+        """``[(sample index, epoch), ...]`` of batch ``b``."""
         N = len(self.dataset)
-        items = []
-        for pos in range(b * self.batch_size, (b + 1) * self.batch_size):
-            epoch = pos // N
-            items.append(self.dataset.item(int(self._permutation(epoch)[pos % N]), epoch))
-        return {"capture": torch.stack([it["capture"] for it in items]),
-                "gt": torch.stack([it["gt"] for it in items]),
-                "sample_id": [it["sample_id"] for it in items]}
+        return [(int(self._permutation(pos // N)[pos % N]), pos // N)
+                for pos in range(b * self.batch_size, (b + 1) * self.batch_size)]
+
+    def batch(self, b: int) -> dict:
+        return collate([self.dataset.item(i, e) for i, e in self.indices(b)])
+
+
+def collate(items: list[dict]) -> dict:
+    """Stack items into a batch ``{"capture": (B,3,h,w), "gt": ..., "sample_id": [...]}``."""
+    return {"capture": torch.stack([it["capture"] for it in items]),
+            "gt": torch.stack([it["gt"] for it in items]),
+            "sample_id": [it["sample_id"] for it in items]}
+
+
+class StreamSampler(torch.utils.data.Sampler):
+    """Batch sampler for :class:`torch.utils.data.DataLoader`: the batches of a :class:`BatchStream`
+    from ``start`` on, endless; with ``world > 1`` each rank takes its contiguous share
+    ``[rank·B/world, (rank+1)·B/world)`` of every global batch (DDP: the ranks' shares together are
+    the single-process batch)."""
+
+    def __init__(self, stream: BatchStream, start: int = 0, rank: int = 0, world: int = 1):
+        if stream.batch_size % world:
+            raise ValueError(f"batch size {stream.batch_size} is not divisible by the world size {world}")
+        self.stream, self.start, self.rank, self.world = stream, int(start), int(rank), int(world)
+
+    def __iter__(self):
+        b = self.start
+        k = self.stream.batch_size // self.world
+        while True:
+            yield self.stream.indices(b)[self.rank * k:(self.rank + 1) * k]
+            b += 1
+
+    def __len__(self):  # endless; DataLoader only needs it for len()
+        return 2**62
+
+
+def stream_loader(stream: BatchStream, start: int = 0, workers: int = 0, prefetch: int = 2, rank: int = 0,
+                  world: int = 1, pin_memory: bool = False) -> torch.utils.data.DataLoader:
+    """A DataLoader that streams ``stream``'s batches from disk from batch ``start`` on (workers
+    read and crop frames; nothing is cached, so memory is bounded by the batches in flight:
+    ``workers x prefetch`` batches plus one frame per worker, independent of the set size)."""
+    # own generator: creating the iterator must not draw from the global torch RNG (exact resume)
+    kw = dict(num_workers=workers, collate_fn=collate, pin_memory=pin_memory, generator=torch.Generator().manual_seed(0))
+    if workers > 0:
+        kw.update(prefetch_factor=prefetch, persistent_workers=True)
+    return torch.utils.data.DataLoader(stream.dataset, batch_sampler=StreamSampler(stream, start, rank, world), **kw)
