@@ -56,6 +56,9 @@ ANALYTIC_DEFAULTS = {
     "exposure_ref_s": 1.0 / 30.0,
     "black_dn": 512.0,
     "white_dn": 16383.0,
+    # seconds to wait per capture (default 0): lets tests and benchmarks of the job's scheduling and
+    # fault handling (a worker killed mid-sample) give a sample a known duration; never changes the files
+    "capture_delay_s": 0.0,
 }
 # Defines that select things for other renderers and carry no meaning here.
 _IGNORED_DEFINES = {"lens", "spp", "bands", "method"}
@@ -195,6 +198,8 @@ class AnalyticRenderer:
         if image.ndim != 3 or image.shape[2] < 3:
             raise ValueError(f"analytic renderer: image of shape {image.shape}; expected (H, W, 3) RGB")
         out_dir = Path(out_dir)
+        if self.p["capture_delay_s"] > 0:
+            time.sleep(self.p["capture_delay_s"])
         gt = self.ground_truth(image, overrides)
         blurred = self.lens(gt)
         raw, gain, e_white = self.sensor(blurred, int(seed), overrides)
@@ -211,7 +216,7 @@ class AnalyticRenderer:
             "overrides": overrides,
             "seed": int(seed),
             "film_px": [self.width, self.height],
-            "model": {k: self.p[k] for k in sorted(self.p)},
+            "model": {k: self.p[k] for k in sorted(self.p) if k != "capture_delay_s"},
             "gain_dn_per_e": gain,
             "electrons_white": e_white,
             "spp": None,

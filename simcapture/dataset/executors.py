@@ -3,9 +3,8 @@
 - ``serial``: in the driver process (``workers = 1``).
 - ``pool``: a local :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` start method, so no
   worker inherits a half-initialised renderer). Each worker process keeps its renderer loaded.
-- ``ray``: one Ray actor (:class:`~simcapture.dataset.worker.SampleWorker`, 1 CPU each) per worker,
-  on the cluster at ``address`` (or a local Ray when ``address`` is ``None``/``"local"``). Results
-  carry the files' bytes, so the workers need no shared file system with the driver.
+- ``ray``: one Ray task per sample on the cluster at ``address`` (or a local Ray), with retries of
+  lost work, inputs shipped to the nodes and outputs streamed back: :mod:`simcapture.dataset.ray_executor`.
 
 All three keep a bounded number of tasks in flight (2 per worker), so stopping on a fatal error
 leaves little work to throw away. The results' order differs between executors; their content does not.
@@ -18,9 +17,9 @@ import os
 from concurrent import futures
 from typing import Iterable, Iterator
 
-from .worker import FatalOutputError, RendererSetupError, SampleWorker, init_worker, run_sample
+from .worker import init_worker, run_sample
 
-__all__ = ["EXECUTORS", "WorkerCrashed", "default_workers", "run_serial", "run_pool", "run_ray", "run_tasks"]
+__all__ = ["EXECUTORS", "WorkerCrashed", "default_workers", "run_serial", "run_pool", "run_tasks"]
 
 EXECUTORS = ("pool", "ray")
 
@@ -70,57 +69,15 @@ def run_pool(tasks: Iterable[dict], workers: int, threads: int | None = None) ->
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None, threads: int | None = None) -> Iterator[dict]:
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--executor ray needs the 'ray' package (pip install 'ray[default]')") from None
-    started = False
-    if not ray.is_initialized():
-        local = address in (None, "local")
-        kwargs = dict(include_dashboard=False, log_to_driver=False)
-        if local:
-            kwargs["num_cpus"] = workers or default_workers()
-        ray.init(address=address, **kwargs)
-        started = True
-    try:
-        n = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        actor_cls = ray.remote(num_cpus=1)(SampleWorker)
-        actors = [actor_cls.remote(threads or 1) for _ in range(n)]
-        it = iter(tasks)
-        inflight: dict = {}
-        for actor in actors:
-            for _ in range(2):
-                task = next(it, None)
-                if task is not None:
-                    inflight[actor.run.remote(dict(task, ship=True))] = actor
-        while inflight:
-            ready, _ = ray.wait(list(inflight), num_returns=1)
-            ref = ready[0]
-            actor = inflight.pop(ref)
-            try:
-                result = ray.get(ref)
-            except ray.exceptions.RayActorError as exc:
-                raise WorkerCrashed(f"a Ray worker died ({exc}); rerun the job to resume") from None
-            if result.get("status") == "fatal":
-                raise FatalOutputError(result.get("errno"), result["error"])
-            if result.get("status") == "setup_error":
-                raise RendererSetupError(result["error"])
-            task = next(it, None)
-            if task is not None:
-                inflight[actor.run.remote(dict(task, ship=True))] = actor
-            yield result
-    finally:
-        if started:
-            ray.shutdown()
-
-
 def run_tasks(tasks: list[dict], *, executor: str = "pool", workers: int | None = None,
-              address: str | None = None, threads: int | None = None) -> Iterator[dict]:
-    """Dispatch to an executor. ``workers=None``: one per core; ``pool`` with 1 worker runs serially.
+              address: str | None = None, threads: int | None = None, ray_options: dict | None = None) -> Iterator[dict]:
+    """Dispatch to an executor. ``workers=None``: one per core (Ray: per cluster CPU); ``pool`` with 1
+    worker runs serially.
 
     ``threads``: render threads per worker (Mitsuba/drjit); default cores // workers for the pool, the
-    library's default (all cores) in serial, 1 per Ray actor."""
+    library's default (all cores) in serial, 1 per Ray task. ``ray_options``: keyword arguments of
+    :func:`simcapture.dataset.ray_executor.run_ray` (``retries``, ``runtime_env``, ``stall_s``,
+    ``stall_abort_s``, ``notify``, ``on_progress``)."""
     if executor not in EXECUTORS:
         raise ValueError(f"--executor: got {executor!r}, expected one of {list(EXECUTORS)}")
     if workers is not None and workers < 1:
@@ -128,6 +85,8 @@ def run_tasks(tasks: list[dict], *, executor: str = "pool", workers: int | None 
     if threads is not None and threads < 1:
         raise ValueError(f"--threads: got {threads}, expected >= 1")
     if executor == "ray":
-        return run_ray(tasks, workers, address, threads)
+        from .ray_executor import run_ray
+
+        return run_ray(tasks, workers, address, threads, **(ray_options or {}))
     n = workers or default_workers()
     return run_serial(tasks, threads) if n == 1 else run_pool(tasks, n, threads)

@@ -148,7 +148,7 @@ def reproduce(out: str | Path, sample_id: str, dest: str | Path | None = None) -
     dest = Path(dest) if dest is not None else Path(tempfile.mkdtemp(prefix=f"reproduce-{sample_id}-"))
     params = dict(rec["params"], crop={k: rec["params"]["crop"][k] for k in ("scale", "u", "v")})
     task = {"sample_id": sample_id, "source": rec["source"], "params": params, "seed": rec["seed"],
-            "staging": str(dest), "ship": False}
+            "staging": str(dest)}
     res = run_sample(task)
     if res["status"] != "done":
         raise RuntimeError(f"reproducing {sample_id!r} failed: {res['error']}")

@@ -35,6 +35,7 @@ from simcapture import io
 
 from .config import ConfigError, DatasetConfig, content_dict, content_sha256, load_config
 from .executors import WorkerCrashed, default_workers, run_tasks
+from .ray_executor import WorkerEnvironmentError
 from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, files_have_recorded_sizes, latest_records, read_manifest
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
@@ -60,6 +61,7 @@ class JobSummary:
     run_done: int = 0             # this run
     run_failed: int = 0
     skipped: int = 0              # already finished before this run
+    retried: int = 0              # resubmissions of samples whose worker or node was lost (Ray)
     wall_s: float = 0.0
     sample_s: float = 0.0         # sum of per-sample worker times (this run)
     render_s: float = 0.0         # sum of time inside renderer.capture (this run)
@@ -93,6 +95,8 @@ class JobSummary:
             f"{self.workers or 'one per cluster CPU,'} {self.executor} worker(s))",
             f"mean MC relative error (done samples): {err}; disk used by samples: {self.disk_bytes / 2**20:.1f} MiB",
         ]
+        if self.retried:
+            lines.append(f"lost workers: {self.retried} sample run(s) resubmitted (manifest: attempts, retries)")
         for sid, reason in self.failures[:10]:
             lines.append(f"  failed {sid}: {reason}")
         if len(self.failures) > 10:
@@ -138,7 +142,7 @@ def resolve_config(cfg: DatasetConfig, base: str | Path = ".") -> DatasetConfig:
 
 def spec_task(spec: SampleSpec, staging: Path) -> dict:
     return {"sample_id": spec.sample_id, "index": spec.index, "split": spec.split, "source": spec.source,
-            "params": spec.params, "seed": spec.seed, "staging": str(staging), "ship": False}
+            "params": spec.params, "seed": spec.seed, "staging": str(staging)}
 
 
 def _plan_digest(specs: list[SampleSpec]) -> str:
@@ -213,7 +217,10 @@ def disk_usage_bytes(folder: Path) -> int:
 def _clean_tmp(samples_dir: Path) -> int:
     n = 0
     for p in samples_dir.glob(f"{TMP_PREFIX}*"):
-        shutil.rmtree(p, ignore_errors=True)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
         n += 1
     return n
 
@@ -221,20 +228,10 @@ def _clean_tmp(samples_dir: Path) -> int:
 def _commit_files(result: dict, samples_dir: Path) -> None:
     """Put a done sample's files under ``samples/<id>`` atomically (rule 2)."""
     sid = result["sample_id"]
-    if result.get("payload") is not None:
-        tmp = samples_dir / f"{TMP_PREFIX}{sid}-driver"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        for name, data in result["payload"].items():
-            if hashlib.sha256(data).hexdigest() != result["files"][name]["sha256"]:
-                raise WorkerCrashed(f"sample {sid}: file {name} arrived with a wrong checksum")
-            with io.atomic_path(tmp / name) as t:
-                t.write_bytes(data)
-    else:
-        tmp = Path(result["tmp_dir"])
-        for name in result["files"]:
-            with open(tmp / name, "rb") as fh:
-                os.fsync(fh.fileno())
+    tmp = Path(result["tmp_dir"])
+    for name in result["files"]:
+        with open(tmp / name, "rb") as fh:
+            os.fsync(fh.fileno())
     io.fsync_dir(tmp)
     final = samples_dir / sid
     if final.exists():
@@ -254,6 +251,7 @@ def _record(spec: SampleSpec, result: dict, config_sha: str) -> dict:
         "mc_rel_error": result.get("mc_rel_error"), "time_s": result.get("time_s"),
         "render_time_s": result.get("render_time_s"), "load_time_s": result.get("load_time_s"),
         "worker": result.get("worker"), "finished_utc": _utc_now(), "config_sha256": config_sha,
+        "attempts": result.get("attempts", 1), **({"retries": result["retries"]} if result.get("retries") else {}),
     }
 
 
@@ -273,7 +271,7 @@ def _dataset_state(specs: list[SampleSpec], latest: dict, samples_dir: Path, sum
 def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = None, workers: int | None = None,
              executor: str = "pool", address: str | None = None, retry_failed: bool = False,
              limit: int | None = None, progress: bool = True, base: str | Path = ".",
-             threads: int | None = None) -> JobSummary:
+             threads: int | None = None, ray_options: dict | None = None) -> JobSummary:
     """Run (or resume) a dataset job. Returns the :class:`JobSummary`; ``summary.fatal`` is set when an
     output error stopped it (the manifest is consistent and a rerun resumes).
 
@@ -292,6 +290,11 @@ def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = Non
         Render at most this many of the unfinished samples (in plan order).
     threads
         Render threads per worker (see :func:`simcapture.dataset.executors.run_tasks`).
+    ray_options
+        Ray only: ``retries`` (resubmissions of a sample whose worker or node is lost, default 3),
+        ``runtime_env`` (for nodes without the package), ``stall_s`` (watchdog report after this
+        many seconds without progress, default 300), ``stall_abort_s`` (stop then; default never);
+        see :mod:`simcapture.dataset.ray_executor`.
     """
     t0 = time.perf_counter()
     config_text = None
@@ -307,7 +310,8 @@ def generate(config: str | Path | DatasetConfig, *, out: str | Path | None = Non
     info = prepare_output(cfg, out, config_text, specs)
     with _exclusive(out):
         return _run(cfg, out, info, specs, workers=workers, executor=executor, address=address,
-                    retry_failed=retry_failed, limit=limit, progress=progress, t0=t0, threads=threads)
+                    retry_failed=retry_failed, limit=limit, progress=progress, t0=t0, threads=threads,
+                    ray_options=ray_options)
 
 
 @contextlib.contextmanager
@@ -328,7 +332,7 @@ def _exclusive(out: Path):
 
 
 def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, limit, progress, t0,
-         threads=None) -> JobSummary:
+         threads=None, ray_options=None) -> JobSummary:
     samples_dir = out / "samples"
     _clean_tmp(samples_dir)
     records, _ = read_manifest(out / MANIFEST_NAME)
@@ -363,8 +367,20 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
         manifest = Manifest(out / MANIFEST_NAME)
     except OSError as exc:
         raise fatal_output_error(exc, f"cannot open {out / MANIFEST_NAME}") from None
+    live = {"done": 0, "failed": 0}
+
+    def on_progress(counts: dict) -> None:   # Ray: what the cluster is doing
+        summary.retried = counts["retried"]
+        bar.set_postfix(**live, running=counts["running"], pending=counts["pending"] + counts["queued"],
+                        **({"retried": counts["retried"]} if counts["retried"] else {}), refresh=False)
+        bar.refresh()
+
+    def notify(msg: str) -> None:
+        tqdm.write(msg, file=sys.stderr)
+
+    ray_options = dict({"notify": notify, "on_progress": on_progress}, **(ray_options or {}))
     results = run_tasks([spec_task(s, samples_dir) for s in todo], executor=executor, workers=workers, address=address,
-                        threads=threads)
+                        threads=threads, ray_options=ray_options if executor == "ray" else None)
     try:
         with manifest, closing(results):
             for result in results:
@@ -394,9 +410,11 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
                 else:
                     summary.run_failed += 1
                     summary.failures.append((spec.sample_id, result.get("error")))
-                bar.set_postfix(done=summary.run_done, failed=summary.run_failed, refresh=False)
+                live.update(done=summary.run_done, failed=summary.run_failed)
+                if executor != "ray":
+                    bar.set_postfix(**live, refresh=False)
                 bar.update(1)
-    except (FatalOutputError, WorkerCrashed, RendererSetupError) as exc:
+    except (FatalOutputError, WorkerCrashed, RendererSetupError, WorkerEnvironmentError) as exc:
         summary.fatal = str(exc)
     finally:
         bar.close()

@@ -15,7 +15,12 @@ A record (docs/ARCHITECTURE.md "Dataset layout")::
     source {path, bytes, sha256}, params {method, scene, scene_sha256, lens, defines, overrides,
     crop {scale, u, v, px: [x0, y0, w, h]}, film_aspect, min_size_px, repeat}, seed,
     files {name: {bytes, sha256}}, data_sha256 (over the image files), mc_rel_error,
-    time_s, render_time_s, load_time_s, finished_utc, config_sha256, schema
+    time_s, render_time_s, load_time_s, finished_utc, config_sha256, schema,
+    attempts (tries it took; 1 unless a Ray worker or node was lost), retries (why earlier tries were
+    lost; only when there were any)
+
+``attempts`` and ``retries`` are newer than the first manifests: a record without them reads as one
+attempt (``record.get("attempts", 1)``); no reader needs them.
 """
 
 from __future__ import annotations
@@ -29,8 +34,8 @@ __all__ = ["files_have_recorded_sizes", "MANIFEST_NAME", "SCHEMA_VERSION", "TIMI
 
 MANIFEST_NAME = "manifest.jsonl"
 SCHEMA_VERSION = 1
-#: Record keys that depend on when and where a sample ran, not on what it is.
-TIMING_KEYS = ("time_s", "render_time_s", "load_time_s", "finished_utc", "worker")
+#: Record keys that depend on when and where a sample ran (and how often its worker was lost), not on what it is.
+TIMING_KEYS = ("time_s", "render_time_s", "load_time_s", "finished_utc", "worker", "attempts", "retries")
 
 
 class Manifest:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["IMAGE_SUFFIXES", "SourceError", "SourceFile", "discover_sources", "skimage_colour_images",
-           "load_source", "decode_source", "crop_box"]
+           "load_source", "check_source", "decode_source", "crop_box"]
 
 #: File name endings taken from folders (globs and explicit files may name anything).
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".gif")
@@ -145,22 +145,27 @@ def decode_source(data: bytes, name: str, *, min_size_px: int) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def load_source(path: str | os.PathLike, *, min_size_px: int, expect_sha256: str | None = None) -> tuple[np.ndarray, str]:
-    """Read, hash and decode one source image; return ``(rgb, sha256)``.
+def check_source(data: bytes, name: str, *, min_size_px: int, expect_sha256: str | None = None) -> tuple[np.ndarray, str]:
+    """Hash and decode a source's bytes (read from disk, or shipped to a Ray worker); return ``(rgb, sha256)``.
 
     ``expect_sha256`` (from the plan or a manifest record) guards against a source that changed
     since the job was planned.
     """
+    sha = hashlib.sha256(data).hexdigest()
+    if expect_sha256 is not None and sha != expect_sha256:
+        raise SourceError(f"source image {name!r} changed: sha256 {sha[:12]}..., the plan/record has "
+                          f"{expect_sha256[:12]}...")
+    return decode_source(data, name, min_size_px=min_size_px), sha
+
+
+def load_source(path: str | os.PathLike, *, min_size_px: int, expect_sha256: str | None = None) -> tuple[np.ndarray, str]:
+    """Read, hash and decode one source image; return ``(rgb, sha256)`` (see :func:`check_source`)."""
     path = Path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise SourceError(f"cannot read source image {str(path)!r}: {exc.strerror or exc}") from None
-    sha = hashlib.sha256(data).hexdigest()
-    if expect_sha256 is not None and sha != expect_sha256:
-        raise SourceError(f"source image {str(path)!r} changed: sha256 {sha[:12]}..., the plan/record has "
-                          f"{expect_sha256[:12]}...")
-    return decode_source(data, str(path), min_size_px=min_size_px), sha
+    return check_source(data, str(path), min_size_px=min_size_px, expect_sha256=expect_sha256)
 
 
 def crop_box(shape_hw: tuple[int, int], aspect_w_over_h: float, scale: float, u: float, v: float) -> tuple[int, int, int, int]:

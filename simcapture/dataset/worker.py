@@ -8,8 +8,9 @@ A worker process keeps its renderers loaded between samples (:func:`get_renderer
 3. list the files written, with sizes and sha256.
 
 The result goes back to the driver, which alone moves the folder into place and appends the
-manifest record (:mod:`simcapture.dataset.job`). With ``ship=True`` (Ray) the folder is rendered in
-the worker's local temp space and its bytes are returned, so a cluster needs no shared file system.
+manifest record (:mod:`simcapture.dataset.job`). On Ray (:mod:`simcapture.dataset.ray_executor`)
+the source bytes and the scene come with the task, and the folder is rendered into ``OUT/samples``
+when the node sees OUT (a shared file system), else into the node's temp space and streamed back.
 
 Failures: a bad source or a renderer exception makes a ``failed`` result with the reason; an
 output error (disk full, permission, read-only file system) raises :class:`FatalOutputError`,
@@ -32,10 +33,10 @@ from pathlib import Path
 from simcapture import io
 
 from .renderers import make_renderer
-from .sources import SourceError, crop_box, load_source
+from .sources import SourceError, check_source, crop_box, load_source
 
 __all__ = ["FATAL_ERRNOS", "FatalOutputError", "RendererSetupError", "is_fatal_output_error", "fatal_output_error", "init_worker", "get_renderer", "run_sample",
-           "file_digests", "data_digest", "TMP_PREFIX", "SampleWorker"]
+           "file_digests", "data_digest", "TMP_PREFIX"]
 
 TMP_PREFIX = ".tmp-"
 #: errno values that mean "the output cannot be written": the job stops instead of failing samples.
@@ -154,27 +155,37 @@ def data_digest(files: dict[str, dict]) -> str:
     return h.hexdigest()
 
 
-def _point_record_at_final_folder(tmp: Path, final: Path) -> None:
-    """The renderer's ``capture.json`` names the folder it wrote into: the temporary one. Rewrite it
-    (atomically) to name the sample's final folder, where the files will be after the commit."""
+def _point_record_at_final_folder(tmp: Path, renames: dict[str, str]) -> None:
+    """The renderer's ``capture.json`` names the folder it wrote into (the temporary one) and the scene
+    file it loaded (on a Ray node: the node's copy). Rewrite it (atomically) to name the sample's final
+    folder and the config's scene file, as a serial run writes it: ``renames`` maps old to new text."""
     cj = tmp / "capture.json"
     if not cj.is_file():
         return
-    text = cj.read_text()
-    if str(tmp) in text:
+    text = orig = cj.read_text()
+    for old, new in renames.items():
+        text = text.replace(old, new)
+    if text != orig:
         with io.atomic_path(cj) as t:
-            t.write_text(text.replace(str(tmp), str(final)))
+            t.write_text(text)
 
 
 def run_sample(task: dict) -> dict:
     """Render one planned sample. ``task``: a :class:`~simcapture.dataset.plan.SampleSpec` as a dict plus
-    ``staging`` (folder for the temporary sample folder; ignored when ``ship``) and ``ship``.
+
+    - ``staging``: the folder the temporary sample folder is made in;
+    - ``final`` (optional, default ``staging``): the folder the sample will be committed into (the
+      temporary folder's name in ``capture.json`` is rewritten to ``final/<sample_id>``);
+    - ``source_data`` (optional): the source's bytes, shipped by the driver (Ray), instead of reading
+      ``source.path``;
+    - ``scene_local`` (optional): where this node keeps its copy of ``params.scene`` (Ray); the
+      renderer loads it, and ``capture.json`` names ``params.scene`` as in any other run.
     """
     t_start = time.perf_counter()
     p = task["params"]
     res = {"sample_id": task["sample_id"], "status": "failed", "error": None, "files": {}, "tmp_dir": None,
-           "payload": None, "crop_px": None, "mc_rel_error": None, "render_time_s": 0.0, "load_time_s": 0.0,
-           "worker": f"{os.uname().nodename}:{os.getpid()}"}
+           "crop_px": None, "mc_rel_error": None, "render_time_s": 0.0, "load_time_s": 0.0,
+           "worker": task.get("worker") or f"{os.uname().nodename}:{os.getpid()}"}
 
     def finish(**kw):
         res.update(kw)
@@ -183,11 +194,16 @@ def run_sample(task: dict) -> dict:
 
     # 1. source
     try:
-        img, _ = load_source(task["source"]["path"], min_size_px=p["min_size_px"], expect_sha256=task["source"]["sha256"])
+        src = task["source"]
+        if task.get("source_data") is not None:
+            img, _ = check_source(task["source_data"], src["path"], min_size_px=p["min_size_px"],
+                                  expect_sha256=src["sha256"])
+        else:
+            img, _ = load_source(src["path"], min_size_px=p["min_size_px"], expect_sha256=src["sha256"])
         c = p["crop"]
         x0, y0, w, h = crop_box(img.shape[:2], p["film_aspect"], c["scale"], c["u"], c["v"])
         if min(w, h) < p["min_size_px"]:
-            raise SourceError(f"too small: the crop of {task['source']['path']!r} is {w}x{h} px; need at least "
+            raise SourceError(f"too small: the crop of {src['path']!r} is {w}x{h} px; need at least "
                               f"{p['min_size_px']} px on each side (sources.min_size_px, variations.crop_scale)")
         img = img[y0:y0 + h, x0:x0 + w]
         res["crop_px"] = [x0, y0, w, h]
@@ -195,8 +211,9 @@ def run_sample(task: dict) -> dict:
         return finish(error=str(exc))
 
     # 2. renderer (kept loaded by this process)
+    scene = task.get("scene_local") or p["scene"]
     try:
-        renderer, res["load_time_s"] = get_renderer(p["method"], p["scene"], p["defines"])
+        renderer, res["load_time_s"] = get_renderer(p["method"], scene, p["defines"])
     except Exception as exc:
         if is_fatal_output_error(exc):
             raise fatal_output_error(exc, "cannot create the renderer's output") from None
@@ -205,8 +222,8 @@ def run_sample(task: dict) -> dict:
                                  f"({type(exc).__name__}: {exc}); fix render.* in the config") from None
 
     # 3. render into a temporary sample folder
-    staging = Path(tempfile.gettempdir()) if task.get("ship") else Path(task["staging"])
-    tmp = staging / f"{TMP_PREFIX}{task['sample_id']}-{uuid.uuid4().hex[:8]}"
+    staging = Path(task["staging"])
+    tmp = staging / f"{TMP_PREFIX}{task['sample_id']}-{uuid.uuid4().hex[:8]}{task.get('tmp_suffix', '')}"
     try:
         tmp.mkdir(parents=True)
     except OSError as exc:
@@ -224,7 +241,10 @@ def run_sample(task: dict) -> dict:
         return finish(error=f"render error: {tb}", render_time_s=time.perf_counter() - t_render)
     render_time = time.perf_counter() - t_render
     try:
-        _point_record_at_final_folder(tmp, Path(task["staging"]) / task["sample_id"])
+        renames = {str(tmp): str(Path(task.get("final") or staging) / task["sample_id"])}
+        if scene != p["scene"]:
+            renames[str(scene)] = str(p["scene"])
+        _point_record_at_final_folder(tmp, renames)
         files = file_digests(tmp)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -232,26 +252,4 @@ def run_sample(task: dict) -> dict:
             raise fatal_output_error(exc, f"writing sample {task['sample_id']} failed") from None
         raise
     mc = record.get("mc_rel_error") if isinstance(record, dict) else None
-    out = dict(status="done", files=files, mc_rel_error=mc, render_time_s=render_time)
-    if task.get("ship"):
-        out["payload"] = {name: (tmp / name).read_bytes() for name in files}
-        shutil.rmtree(tmp, ignore_errors=True)
-    else:
-        out["tmp_dir"] = str(tmp)
-    return finish(**out)
-
-
-class SampleWorker:
-    """A long-lived worker (a Ray actor): keeps its renderers loaded and runs samples."""
-
-    def __init__(self, threads: int | None = None):
-        init_worker(threads)
-
-    def run(self, task: dict) -> dict:
-        try:
-            return run_sample(task)
-        except FatalOutputError as exc:
-            # Exceptions cross Ray as RayTaskError wrappers: return the fatal error as data.
-            return {"sample_id": task["sample_id"], "status": "fatal", "error": str(exc), "errno": exc.errno}
-        except RendererSetupError as exc:
-            return {"sample_id": task["sample_id"], "status": "setup_error", "error": str(exc)}
+    return finish(status="done", files=files, mc_rel_error=mc, render_time_s=render_time, tmp_dir=str(tmp))

@@ -268,6 +268,27 @@ def _scene_files(path: Path, seen=()) -> list[Path]:
     return out
 
 
+def scene_files(scene_file: str | Path) -> list[Path]:
+    """Every file a scene needs on disk: the scene file, its ``<include>``s and the files they name
+    (``filename`` attributes and ``<string name="filename" value=...>``, relative to the naming file),
+    absolute, scene file first. A name with a ``$`` parameter is left out (it is set per load).
+
+    This is what another machine needs to load the scene (the dataset job ships it to Ray nodes).
+    """
+    out: list[Path] = []
+    for f in _scene_files(Path(scene_file).resolve()):
+        out.append(f)
+        for el in ET.parse(f).getroot().iter():
+            name = el.get("filename") if el.tag == "include" else (
+                el.get("value") if el.tag == "string" and el.get("name") == "filename" else None)
+            if el.tag == "include" or not name or "$" in name:
+                continue
+            q = (f.parent / name).resolve()
+            if q.is_file() and q not in out:
+                out.append(q)
+    return out
+
+
 def read_defaults(scene_file: str | Path) -> dict[str, str]:
     """The ``<default name=... value=...>`` entries of a scene file and its ``<include>``s.
 

@@ -18,7 +18,7 @@ def _comparable(out):
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init("local", num_cpus=2, include_dashboard=False, log_to_driver=False)   # never a running cluster
     yield
     ray.shutdown()
 
@@ -31,14 +31,14 @@ def test_pool_and_ray_give_identical_manifests(tmp_path, bad_image_dir, local_ra
     assert ray.is_initialized()                          # a running Ray is used, not restarted or shut down
     assert (pool.done, pool.failed) == (on_ray.done, on_ray.failed) == (8, 4)
     assert _comparable(tmp_path / "pool") == _comparable(tmp_path / "ray")
-    assert verify(tmp_path / "ray").ok                   # files shipped back from the actors are intact
+    assert verify(tmp_path / "ray").ok
     workers = {r["worker"] for r in latest_records(read_manifest(tmp_path / "ray" / "manifest.jsonl")[0]).values()
                if r["status"] == "done"}
-    assert len(workers) == 2                             # both actors rendered
+    assert len(workers) == 2                             # both CPUs rendered
 
 
 def test_ray_trace_matches_serial(tmp_path, image_dir, local_ray):
-    """The real simulator on two Ray actors (one session each) reproduces the serial run (see TRACE_RTOL)."""
+    """The real simulator on two Ray CPUs (the scene shipped to them) reproduces the serial run (see TRACE_RTOL)."""
     cfg = write_config(tmp_path / "c.toml", sources=[str(image_dir)], out=str(tmp_path / "serial"), **TRACE)
     serial = generate(cfg, workers=1, progress=False)
     on_ray = generate(cfg, out=tmp_path / "ray", workers=2, executor="ray", progress=False)
