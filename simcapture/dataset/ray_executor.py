@@ -41,9 +41,10 @@ Output
     node renders too, its own unread chunks: ``BACKPRESSURE x CHUNK_BYTES`` = 16 MiB per sample).
 
 Clean-up
-    A task removes its temporary folder when it ends or fails; the folders of killed worker
-    processes (their pid is gone) and of abandoned jobs are removed by the next task on that node,
-    and at the start and end of a job on every live node.
+    A task removes its temporary folder when it ends or fails. What a killed worker process left
+    (its pid is gone), and the folders of jobs none of whose worker processes on the node lives, are
+    removed by the next task on that node, and at the start of a job on every live node; at its end
+    a job removes its own folder on every live node (a dead node's: at its next task).
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ DEFAULT_STALL_S = 300.0
 #: Folder of the tasks' temporary sample folders and scene copies, in each node's temp folder.
 WORK_DIR_NAME = "simcapture-work"
 _PROBE = TMP_PREFIX + "probe-"
-_ABANDONED_S = 3600.0
+_LIVE = ".live-"
 
 
 class ClusterError(RuntimeError):
@@ -164,16 +165,28 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _owner_pid(name: str) -> int | None:
-    tail = name.rsplit("-", 1)[-1]
-    return int(tail) if tail.isdigit() else None
+def _owner_tag() -> str:
+    """``<pid>@<host>``: ends the names of what a worker process keeps in a job folder."""
+    return f"{os.getpid()}@{os.uname().nodename}"
+
+
+def _dead_owner(name: str) -> bool:
+    """Whether ``name`` (``...-<pid>@<host>``) belongs to a process of this host that is gone."""
+    pid, _, host = name.rsplit("-", 1)[-1].partition("@")
+    return pid.isdigit() and host == os.uname().nodename and not _pid_alive(int(pid))
+
+
+def _mark_live(job_dir: Path) -> None:
+    """Say that this worker process works for the job (its folder is not stale while it lives)."""
+    job_dir.mkdir(parents=True, exist_ok=True)
+    (job_dir / f"{_LIVE}{_owner_tag()}").touch()
 
 
 def remove_stale_work(root: Path, keep_job: str | None = None, remove_job: str | None = None) -> int:
-    """Remove what dead or finished jobs left in ``root`` (a node's :func:`work_root`): temporary
-    folders whose worker process (``...-<pid>``) is gone, the whole folder of ``remove_job``, and
-    job folders other than ``keep_job`` without a live worker and untouched for an hour. Returns
-    the number of folders removed."""
+    """Remove what dead or finished jobs left in ``root`` (a node's :func:`work_root`): everything of
+    ``remove_job``; temporary folders and scene copies being written whose worker process
+    (``...-<pid>@<host>``) is gone; and the folder of any job but ``keep_job`` when no process of
+    this host that worked for it lives. Returns the number of things removed."""
     n = 0
     try:
         jobs = [p for p in root.iterdir() if p.is_dir()]
@@ -185,18 +198,14 @@ def remove_stale_work(root: Path, keep_job: str | None = None, remove_job: str |
             n += 1
             continue
         live = False
-        for p in list(job.glob(f"{TMP_PREFIX}*")) + list((job / "inputs").glob("*.part-*")):
-            pid = _owner_pid(p.name)
-            if pid is not None and not _pid_alive(pid):
-                shutil.rmtree(p, ignore_errors=True)
+        owned = [p for p in job.glob("*") if p.name.startswith((TMP_PREFIX, _LIVE))] + list((job / "inputs").glob("*.part-*"))
+        for p in owned:
+            if _dead_owner(p.name):
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
                 n += 1
             else:
                 live = True
-        try:
-            idle = time.time() - job.stat().st_mtime > _ABANDONED_S
-        except OSError:
-            continue
-        if job.name != keep_job and not live and idle:
+        if job.name != keep_job and not live:
             shutil.rmtree(job, ignore_errors=True)
             n += 1
     return n
@@ -208,7 +217,7 @@ def _unpack_scene(bundle: dict, job_dir: Path) -> str:
     scene = folder / bundle["scene"]
     if scene.is_file():
         return str(scene)
-    part = folder.with_name(f"{folder.name}.part-{uuid.uuid4().hex[:6]}-{os.getpid()}")
+    part = folder.with_name(f"{folder.name}.part-{uuid.uuid4().hex[:6]}-{_owner_tag()}")
     try:
         for rel, data in bundle["files"].items():
             (part / rel).parent.mkdir(parents=True, exist_ok=True)
@@ -252,9 +261,10 @@ def render_sample(task: dict, source_data: bytes | None, scene_bundle: dict | No
         _NODE.update(job=task["job"], sees_out={})
     root = work_root()
     job_dir = root / task["job"]
+    _mark_live(job_dir)
     remove_stale_work(root, keep_job=task["job"])
     direct = _sees_out(task["probe"])
-    t = dict(task, worker=worker, source_data=source_data, tmp_suffix=f"-{os.getpid()}")
+    t = dict(task, worker=worker, source_data=source_data, tmp_suffix=f"-{_owner_tag()}")
     tmp = None
     try:
         if scene_bundle is not None:

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# Ray 2.60 clusters use token authentication, and Ray reads RAY_AUTH_MODE once, when it is first
+# imported: a test process that joins a cluster (test_ray_cluster.py) must have it from the start.
+os.environ.setdefault("RAY_AUTH_MODE", "token")
 
 SKIMAGE_DATA = Path(__import__("skimage.data").data.__file__).parent
 
