@@ -279,7 +279,7 @@ def render_sample(task: dict, source_data: bytes | None, scene_bundle: dict | No
         yield dict(res, kind="result", shipped=True, tmp_dir=None)
         for name in res["files"]:
             with open(tmp / name, "rb") as fh:
-                for chunk in iter(lambda: fh.read(CHUNK_BYTES), b""):
+                for chunk in iter(lambda: fh.read(task["chunk_bytes"]), b""):
                     yield chunk
     except FatalOutputError as exc:
         yield {"kind": "result", "sample_id": task["sample_id"], "status": "fatal", "error": f"{exc} (on {worker})",
@@ -415,11 +415,14 @@ def _on_each_node(ray, fn, *args, wait_s: float = 30.0) -> None:
 def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None, threads: int | None = None, *,
             retries: int = DEFAULT_RETRIES, runtime_env: dict | None = None, stall_s: float = DEFAULT_STALL_S,
             stall_abort_s: float | None = None, notify: Callable[[str], None] | None = None,
-            on_progress: Callable[[dict], None] | None = None, poll_s: float = 1.0) -> Iterator[dict]:
+            on_progress: Callable[[dict], None] | None = None, poll_s: float = 1.0,
+            chunk_bytes: int = CHUNK_BYTES) -> Iterator[dict]:
     """Run the samples as Ray tasks and yield their results (with ``attempts``, ``retries``) as they
     are committed-ready: ``tmp_dir`` is a folder under the task's ``staging`` (``OUT/samples``)."""
     if retries < 0:
         raise ValueError(f"--retries: got {retries}, expected >= 0")
+    if chunk_bytes < 1:
+        raise ValueError(f"chunk_bytes: got {chunk_bytes}, expected >= 1")
     notify = notify or (lambda msg: print(msg, file=sys.stderr))
     tasks = list(tasks)
     started = connect(address, workers, runtime_env, notify)
@@ -443,7 +446,8 @@ def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None, thr
                             _generator_backpressure_num_objects=BACKPRESSURE)(render_sample)
         methods = {t["params"]["method"] for t in tasks}
         inputs = _Inputs(ray, ship_scenes=bool(methods & {"trace", "fast"}))
-        yield from _drive(ray, remote, inputs, tasks, job, probe, threads, 2 * n, retries, stall_s, stall_abort_s,
+        common = {"job": job, "probe": probe, "threads": threads, "chunk_bytes": chunk_bytes}
+        yield from _drive(ray, remote, inputs, tasks, common, 2 * n, retries, stall_s, stall_abort_s,
                           notify, on_progress, poll_s)
     finally:
         try:
@@ -456,7 +460,7 @@ def run_ray(tasks: Iterable[dict], workers: int | None, address: str | None, thr
                 ray.shutdown()
 
 
-def _drive(ray, remote, inputs, tasks, job, probe, threads, max_inflight, retries, stall_s, stall_abort_s,
+def _drive(ray, remote, inputs, tasks, common, max_inflight, retries, stall_s, stall_abort_s,
            notify, on_progress, poll_s) -> Iterator[dict]:
     queue = collections.deque(_Attempt(t) for t in tasks)
     active: dict = {}                          # generator -> _Attempt
@@ -470,7 +474,7 @@ def _drive(ray, remote, inputs, tasks, job, probe, threads, max_inflight, retrie
             on_progress(dict(counts))
 
     def submit(a: _Attempt):
-        t = dict(a.task, job=job, probe=probe, threads=threads)
+        t = dict(a.task, **common)
         a.gen = remote.remote(t, inputs.source(a.task["source"]), inputs.scene(a.task["params"]["scene"]))
         active[a.gen] = a
 
@@ -562,7 +566,7 @@ def _drive(ray, remote, inputs, tasks, job, probe, threads, max_inflight, retrie
                 idle = now - last_event
                 if idle >= stall_s and now - last_report >= stall_s:
                     last_report = now
-                    notify(_stall_message(ray, idle, counts, threads))
+                    notify(_stall_message(ray, idle, counts, common["threads"]))
                 if stall_abort_s is not None and idle >= stall_abort_s:
                     raise WorkerEnvironmentError(f"watchdog: no sample started or finished for {idle:.0f} s "
                                                  f"(--stall-abort {stall_abort_s:g}); {_counts_text(counts)}")

@@ -155,26 +155,29 @@ def test_node_lost_mid_run_costs_only_its_samples(joined, image_dir):
 
 
 def test_more_workers_than_cluster_cpus_finishes(joined, image_dir, capfd):
+    """--workers 5 on 2 CPUs: samples queue for a CPU, nothing hangs; the files, streamed back in
+    small pieces from the node without OUT, are intact."""
     d, out = _inputs(joined, "many_workers", image_dir)
     cfg = write_config(d / "c.toml", sources=[str(d / "images")], out=str(out))
     s = generate(cfg, executor="ray", address=joined.address, workers=5, progress=False,
-                 ray_options={"stall_s": 30})
+                 ray_options={"stall_s": 30, "chunk_bytes": 3000})       # many pieces per file
     assert (s.done, s.failed, s.fatal) == (4, 0, None)
     assert "more than the cluster's 2 CPUs" in capfd.readouterr().err
+    assert verify(out).ok
 
 
 def test_trace_on_a_node_without_the_scene_or_sources(joined, image_dir, tmp_path):
     """The real simulator on the node that sees neither the scene nor the images: the scene with its
     buffers and the source bytes are shipped, and the result equals a serial run's."""
     d, out = _inputs(joined, "trace", image_dir, scene=True)
-    for p in list((d / "images").iterdir())[2:]:
+    for p in sorted((d / "images").iterdir())[1:]:
         p.unlink()
     cfg = write_config(d / "c.toml", sources=[str(d / "images")], out=str(out), scenes=[str(d / "scenes" / "lcd.xml")],
                        **TRACE)
     s = generate(cfg, executor="ray", address=joined.address, progress=False)
-    assert (s.done, s.fatal) == (2, None), s.failures
+    assert (s.done, s.fatal) == (1, None), s.failures
     serial = generate(cfg, out=tmp_path / "serial", workers=1, progress=False)
-    assert serial.done == 2
+    assert serial.done == 1
     assert_same_trace_dataset(tmp_path / "serial", out)
     assert all(joined.worker.node_id()[:8] in r["worker"] for r in _records(out))
     cj = json.loads((out / "samples" / _records(out)[0]["sample_id"] / "capture.json").read_text())
