@@ -14,6 +14,13 @@ folders, side by side in one process:
 2. ``workers=1`` with the closed-form ``analytic`` renderer: its render is milliseconds, so the
    job's own per-sample cost (source decode and crop, checksums, fsync, rename, manifest append)
    shows in absolute milliseconds.
+3. Ray (``--no-ray`` leaves it out), on a local multi-node cluster started for it
+   (:mod:`simcapture.dataset.localcluster`): a head node with 1 CPU, then a second node with 1 CPU
+   that cannot see the driver's folder (inputs shipped, outputs streamed back; ``unshare -rm``
+   where available). Samples/hour of the chosen method on 1 and on 2 nodes (1 render thread per
+   sample), against the pool with 1 and 2 workers x 1 thread from part 1, and the Ray executor's
+   overhead per sample against the pool with the ``analytic`` renderer (wall time per sample, the
+   driver already connected to the cluster, so Ray's start-up is not in it).
 
 Overhead fraction (aim < 5 %): everything the job spends per sample outside ``renderer.capture``,
 over the total sample time, with the scene load (once per worker) counted in, at the measured run
@@ -34,6 +41,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+os.environ.setdefault("RAY_AUTH_MODE", "token")     # Ray 2.60 clusters; read when ray is first imported
 
 from simcapture import io  # noqa: E402
 from simcapture.dataset import comparable_record, generate, latest_records, read_manifest  # noqa: E402
@@ -53,10 +61,10 @@ def _config(method: str, resolution: str, spp: int) -> dict:
             "render": render, "variations": variations}
 
 
-def _run(cfg: dict, out: Path, workers: int, samples: int, threads: int | None = None) -> dict:
+def _run(cfg: dict, out: Path, workers: int, samples: int, threads: int | None = None, **ray) -> dict:
     t0 = time.perf_counter()
     s = generate(config_from_dict(cfg), out=out, workers=workers, limit=samples, progress=False, base=REPO,
-                 threads=threads)
+                 threads=threads, **ray)
     wall = time.perf_counter() - t0
     if s.fatal or s.run_failed:
         raise SystemExit(f"benchmark run failed: {s.fatal or s.failures}")
@@ -85,6 +93,57 @@ def _run(cfg: dict, out: Path, workers: int, samples: int, threads: int | None =
     }
 
 
+#: a Ray run that stops making progress fails the benchmark instead of waiting forever
+RAY_OPTIONS = {"stall_s": 60, "stall_abort_s": 240}
+
+
+def _ray_figures(cfg: dict, analytic: dict, tmp: Path, samples: int, pool: dict) -> dict:
+    """Part 3 (module docstring): Ray on 1 and 2 local nodes against the pool, side by side."""
+    import ray
+
+    from simcapture.dataset.localcluster import LocalCluster, can_hide_folders
+
+    driver = tmp / "driver"                  # OUT of the Ray runs: not visible on the second node
+    driver.mkdir()
+    hide = [driver] if can_hide_folders() else []
+    out: dict = {"second_node_sees_out": not hide}
+    with LocalCluster(tmp / "cluster") as c:
+        c.add_node(1, head=True)
+        ray.init(address=c.address, log_to_driver=False)
+        try:
+            _run(cfg, driver / "ray-warmup", 1, 1, threads=1, executor="ray", ray_options=RAY_OPTIONS)     # the worker's first imports
+            out["ray_1_node"] = _run(cfg, driver / "ray1", 1, samples, threads=1, executor="ray", ray_options=RAY_OPTIONS)
+            out["ray_1_node_analytic"] = _run(analytic, driver / "ray1-analytic", 1, samples, executor="ray", ray_options=RAY_OPTIONS)
+            c.add_node(1, hide=hide)
+            deadline = time.monotonic() + 60
+            while ray.cluster_resources().get("CPU", 0) < 2 and time.monotonic() < deadline:
+                time.sleep(0.5)
+            _run(cfg, driver / "ray-warmup2", 2, 2, threads=1, executor="ray", ray_options=RAY_OPTIONS)
+            out["ray_2_nodes"] = _run(cfg, driver / "ray2", 2, samples, threads=1, executor="ray", ray_options=RAY_OPTIONS)
+            out["ray_2_nodes_analytic"] = _run(analytic, driver / "ray2-analytic", 2, samples, executor="ray", ray_options=RAY_OPTIONS)
+        finally:
+            ray.shutdown()
+    pool_analytic = {w: _run(analytic, tmp / f"pool-analytic-{w}", w, samples, threads=1) for w in (1, 2)}
+    r1, r2 = out["ray_1_node"], out["ray_2_nodes"]
+    out.update({
+        "samples_per_hour_wall": {"ray_1_node": r1["samples_per_hour_wall"], "ray_2_nodes": r2["samples_per_hour_wall"],
+                                  "pool_1x1_thread": pool["1"]["samples_per_hour_wall"],
+                                  "pool_2x1_thread": pool["2"]["samples_per_hour_wall"]},
+        "scaling_2_nodes_over_1_wall": r2["samples_per_hour_wall"] / r1["samples_per_hour_wall"],
+        "ray_over_pool_wall": {"1": r1["samples_per_hour_wall"] / pool["1"]["samples_per_hour_wall"],
+                               "2": r2["samples_per_hour_wall"] / pool["2"]["samples_per_hour_wall"]},
+        "pool_analytic": pool_analytic,
+        # wall time per sample of the ms-scale analytic renderer: what running a sample as a Ray task costs
+        "overhead_ms_per_sample_vs_pool": {
+            str(w): 1000.0 * (out[k]["wall_s"] - pool_analytic[w]["wall_s"]) / samples
+            for w, k in ((1, "ray_1_node_analytic"), (2, "ray_2_nodes_analytic"))},
+        "wall_ms_per_sample_analytic": {
+            **{f"ray_{w}": 1000.0 * out[k]["wall_s"] / samples for w, k in ((1, "ray_1_node_analytic"), (2, "ray_2_nodes_analytic"))},
+            **{f"pool_{w}": 1000.0 * pool_analytic[w]["wall_s"] / samples for w in (1, 2)}},
+    })
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--method", default="trace", choices=("trace", "fast", "analytic"))
@@ -92,6 +151,7 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--samples", type=int, default=12, help="samples per run (skimage has 13 colour images)")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "dataset.json"))
+    ap.add_argument("--no-ray", action="store_true", help="leave out the Ray figures (part 3)")
     args = ap.parse_args(argv)
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-dataset-"))
@@ -110,6 +170,8 @@ def main(argv=None) -> int:
                 "image_files_bitwise_fraction": sum(m1[k]["data_sha256"] == m2.get(k, {}).get("data_sha256")
                                                     for k in m1) / max(1, len(m1))}
         job_only = _run(_config("analytic", args.resolution, 1), tmp / "analytic", 1, args.samples)
+        on_ray = None if args.no_ray else _ray_figures(cfg, _config("analytic", args.resolution, 1), tmp, args.samples,
+                                                         {"1": one_t1, "2": two})
         load_after = os.getloadavg()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -127,6 +189,7 @@ def main(argv=None) -> int:
         "scaling_2x1thread_over_1x1thread_steady": two["samples_per_hour_steady"] / one_t1["samples_per_hour_steady"],
         "manifests_identical_1_vs_2_workers": same,
         "analytic_job_overhead": job_only,
+        "ray": on_ray,
     }
     io.write_json(args.out, result)
     print(f"{args.method} {args.resolution} {args.spp} spp, {args.samples} samples per run, {os.cpu_count()} cores "
@@ -145,6 +208,15 @@ def main(argv=None) -> int:
           f"samples with bitwise-identical image files: {100 * same['image_files_bitwise_fraction']:.0f} %")
     print(f"  job overhead per sample (analytic renderer): {job_only['overhead_ms_per_sample_excl_load']:.1f} ms "
           f"(commit + manifest {job_only['commit_ms_per_sample']:.1f} ms)")
+    if on_ray:
+        sph = on_ray["samples_per_hour_wall"]
+        print(f"  Ray ({args.method}, 1 thread per sample): {sph['ray_1_node']:.0f} samples/h on 1 node, "
+              f"{sph['ray_2_nodes']:.0f} on 2 (x{on_ray['scaling_2_nodes_over_1_wall']:.2f}); pool 1 / 2 workers "
+              f"{sph['pool_1x1_thread']:.0f} / {sph['pool_2x1_thread']:.0f}; Ray/pool x{on_ray['ray_over_pool_wall']['1']:.2f} "
+              f"/ x{on_ray['ray_over_pool_wall']['2']:.2f}")
+        ov = on_ray["overhead_ms_per_sample_vs_pool"]
+        print(f"  Ray overhead per sample vs pool (analytic, wall): {ov['1']:.0f} ms (1 node vs 1 worker), "
+              f"{ov['2']:.0f} ms (2 nodes vs 2 workers); second node sees OUT: {on_ray['second_node_sees_out']}")
     print(f"  -> {args.out}")
     return 0
 

@@ -584,8 +584,9 @@ def _drive(ray, remote, inputs, tasks, common, max_inflight, retries, stall_s, s
                 except Exception as exc:
                     kind = classify_error(exc)
                     if kind == "repeat":
+                        where = a.worker or (f"{exc.ip}, pid {exc.pid}" if getattr(exc, "ip", None) else "node unknown")
                         raise WorkerEnvironmentError(
-                            f"a Ray worker ({a.worker or 'before the task started'}) cannot run samples: "
+                            f"a Ray worker ({where}) cannot run samples: "
                             f"{_first_line(exc)}; every node needs the package and its dependencies "
                             "(pip install 'simcapture[ray]' there, or --runtime-env): fix it and rerun to resume") from None
                     if kind == "task":
