@@ -158,23 +158,25 @@ class LocalCluster:
         node.scan()
         os.kill(pid if pid is not None else node.raylet(), signal.SIGKILL)
 
+    def stop_node(self, node: Node, procs=None) -> None:
+        """Kill every process of ``node`` (by pid; those seen under it before included) and forget it."""
+        for p, (_, start, _) in node.scan(procs if procs is not None else processes()).items():
+            if node.known.get(p) == start:
+                try:
+                    os.kill(p, signal.SIGKILL)
+                except OSError:
+                    pass
+        try:
+            node.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
+        self.nodes.remove(node)
+
     def stop(self) -> None:
-        """Kill every process of every node (by pid) and wait for the ``ray start`` processes."""
+        """Stop every node (:meth:`stop_node`) and remove the Ray temp folders."""
         procs = processes()
-        for node in self.nodes:
-            live = node.scan(procs)
-            for p, (_, start, _) in live.items():
-                if node.known.get(p) == start:
-                    try:
-                        os.kill(p, signal.SIGKILL)
-                    except OSError:
-                        pass
-        for node in self.nodes:
-            try:
-                node.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                pass
-        self.nodes = []
+        for node in list(self.nodes):
+            self.stop_node(node, procs)
         shutil.rmtree(self.ray_dirs, ignore_errors=True)
 
     def __enter__(self):

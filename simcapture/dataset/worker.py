@@ -23,7 +23,6 @@ import errno
 import hashlib
 import os
 import shutil
-import tempfile
 import time
 import traceback
 import uuid

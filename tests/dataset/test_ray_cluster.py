@@ -148,10 +148,7 @@ def test_node_lost_mid_run_costs_only_its_samples(joined, image_dir):
         remove_stale_work(extra.tmpdir / WORK_DIR_NAME)            # what the node's next task does first
         _no_temp_folders(out, extra)
     finally:
-        for p in extra.scan():
-            with __import__("contextlib").suppress(OSError):
-                __import__("os").kill(p, 9)
-        joined.nodes.remove(extra)
+        joined.stop_node(extra)
 
 
 def test_more_workers_than_cluster_cpus_finishes(joined, image_dir, capfd):
