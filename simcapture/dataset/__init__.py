@@ -11,7 +11,7 @@ Layout (docs/ARCHITECTURE.md "Dataset layout")::
 
 Modules: :mod:`.config` (TOML -> dataclasses), :mod:`.sources` (discovery, checked decoding),
 :mod:`.plan` (samples, splits, seeded variations), :mod:`.renderers` (registry: trace, fast,
-analytic), :mod:`.worker` (one sample), :mod:`.executors` (serial, pool, Ray), :mod:`.manifest`,
+analytic), :mod:`.worker` (one sample), :mod:`.executors` (serial, pool, Ray: :mod:`.ray_executor`), :mod:`.manifest`,
 :mod:`.job` (driver), :mod:`.inspection` (status, verify, reproduce).
 """
 

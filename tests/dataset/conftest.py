@@ -17,7 +17,7 @@ SKIMAGE_DATA = Path(__import__("skimage.data").data.__file__).parent
 
 def write_config(path: Path, *, sources, out, method="analytic", width=32, height=24, repeats=1, seed=2019,
                  split=(0.5, 0.25, 0.25), split_seed=7, variations=True, extra_defines=None, scenes=None,
-                 spp=1, lens="ideal") -> Path:
+                 spp=1, lens="ideal", psf=True) -> Path:
     """Write a dataset TOML config and return its path."""
     defines = {**({"psf_sigma_px": "1.0"} if method == "analytic" else {}), **(extra_defines or {})}
     src = ", ".join(f'"{s}"' for s in sources)
@@ -42,6 +42,7 @@ spp = {spp}
 film_width_px = {width}
 film_height_px = {height}
 defines = {{ {", ".join(f'{k} = "{v}"' for k, v in defines.items())} }}
+psf = {str(psf).lower()}
 
 [sensor]
 exposure_s = 0.0333

@@ -170,7 +170,7 @@ def test_trace_on_a_node_without_the_scene_or_sources(joined, image_dir, tmp_pat
     for p in sorted((d / "images").iterdir())[1:]:
         p.unlink()
     cfg = write_config(d / "c.toml", sources=[str(d / "images")], out=str(out), scenes=[str(d / "scenes" / "lcd.xml")],
-                       **TRACE)
+                       psf=False, **TRACE)          # the driver's PSF map is not what this test is about
     s = generate(cfg, executor="ray", address=joined.address, progress=False)
     assert (s.done, s.fatal) == (1, None), s.failures
     serial = generate(cfg, out=tmp_path / "serial", workers=1, progress=False)
