@@ -358,7 +358,7 @@ def _run(cfg, out, info, specs, *, workers, executor, address, retry_failed, lim
     if limit is not None:
         todo = todo[:max(0, limit)]
     by_id = {s.sample_id: s for s in todo}
-    summary.workers = workers or (default_workers() if executor == "pool" else 0)   # 0: one Ray actor per cluster CPU
+    summary.workers = workers or (default_workers() if executor == "pool" else 0)   # 0: Ray, one task at a time per cluster CPU
 
     from tqdm import tqdm
 
