@@ -93,6 +93,8 @@ def test_ray_start_failure_is_one_line_and_exit_2(tmp_path, image_dir, monkeypat
     assert len(err.splitlines()) == 1 and "cannot join the Ray cluster at '10.0.0.1:6379'" in err
     assert "RAY_AUTH_MODE=token" in err
     assert main(["generate", str(cfg), "--retries", "2", "--no-progress"]) == 2     # a Ray option for the pool
+    assert main(["generate", str(cfg), "--executor", "ray", "--runtime-env", "[1]", "--no-progress"]) == 2
+    assert "--runtime-env: got list, expected a JSON object" in capsys.readouterr().err
 
 
 def test_stale_node_folders_are_removed(tmp_path):
