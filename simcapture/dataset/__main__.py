@@ -59,7 +59,7 @@ def _ray_options(args) -> dict:
         from pathlib import Path
 
         text = args.runtime_env
-        if not text.lstrip().startswith("{"):
+        if text.lstrip()[:1] not in ("{", "["):      # else a file
             path = Path(text)
             if not path.is_file():
                 raise ValueError(f"--runtime-env: {text!r} is neither JSON nor a file")
