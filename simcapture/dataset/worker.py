@@ -43,6 +43,7 @@ FATAL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM,
 _MAX_SESSIONS = 2
 _SESSIONS: "OrderedDict[tuple, object]" = OrderedDict()
 _THREADS: int | None = None
+_DEFAULT_THREADS: list[int] = []      # drjit's own thread count, once this process has changed it
 
 
 class FatalOutputError(io.OutputError):
@@ -119,12 +120,19 @@ def get_renderer(method: str, scene: str, defines: dict) -> tuple[object, float]
         _SESSIONS.move_to_end(key)
         return _SESSIONS[key], 0.0
     t0 = time.perf_counter()
-    renderer = make_renderer(method, scene, defines)
-    if _THREADS and method in ("trace", "fast"):
-        # Workers share the cores: each renders with cores/workers threads. Set only after the scene
-        # is loaded: with drjit 1.5 / mitsuba 3.9.1, set_thread_count(1) *before* the first scene
-        # load deadlocks that load (measured here).
+    threaded = _THREADS and method in ("trace", "fast")
+    if threaded and _DEFAULT_THREADS:
+        # With drjit 1.5 / mitsuba 3.9.1 a scene load in a process whose thread count was set to 1
+        # deadlocks (in OpenEXR's reader, measured here: the first load, and any later one, e.g. a
+        # new session or a new job in a reused pool/Ray worker): load with the default count.
         import drjit as dr
+        dr.set_thread_count(_DEFAULT_THREADS[0])
+    renderer = make_renderer(method, scene, defines)
+    if threaded:
+        # Workers share the cores: each renders with cores/workers threads, set after the load.
+        import drjit as dr
+        if not _DEFAULT_THREADS:
+            _DEFAULT_THREADS.append(dr.thread_count())
         dr.set_thread_count(_THREADS)
     _SESSIONS[key] = renderer
     while len(_SESSIONS) > _MAX_SESSIONS:
