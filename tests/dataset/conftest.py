@@ -42,7 +42,7 @@ spp = {spp}
 film_width_px = {width}
 film_height_px = {height}
 defines = {{ {", ".join(f'{k} = "{v}"' for k, v in defines.items())} }}
-psf = {str(psf).lower()}
+{"" if psf else "psf = false"}
 
 [sensor]
 exposure_s = 0.0333
