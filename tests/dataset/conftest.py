@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# Ray 2.60 clusters use token authentication, and Ray reads RAY_AUTH_MODE once, when it is first
+# imported: a test process that joins a cluster (test_ray_cluster.py) must have it from the start.
+os.environ.setdefault("RAY_AUTH_MODE", "token")
 
 SKIMAGE_DATA = Path(__import__("skimage.data").data.__file__).parent
 
 
 def write_config(path: Path, *, sources, out, method="analytic", width=32, height=24, repeats=1, seed=2019,
                  split=(0.5, 0.25, 0.25), split_seed=7, variations=True, extra_defines=None, scenes=None,
-                 spp=1, lens="ideal") -> Path:
+                 spp=1, lens="ideal", psf=True) -> Path:
     """Write a dataset TOML config and return its path."""
     defines = {**({"psf_sigma_px": "1.0"} if method == "analytic" else {}), **(extra_defines or {})}
     src = ", ".join(f'"{s}"' for s in sources)
@@ -37,6 +42,7 @@ spp = {spp}
 film_width_px = {width}
 film_height_px = {height}
 defines = {{ {", ".join(f'{k} = "{v}"' for k, v in defines.items())} }}
+{"" if psf else "psf = false"}
 
 [sensor]
 exposure_s = 0.0333
