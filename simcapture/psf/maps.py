@@ -434,9 +434,46 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     chief_tracer
         Tracer for the chief rays (default: ``tracer``). The mesh tracer passes the exact numpy
         tracer here: a ray aimed at the mesh's centre vertex may slip between triangles.
+
+    The stages: :func:`_checked_heights_and_wavelengths`, :func:`_traced_fields_mm` (the fields plus a
+    near-axis one for ``g'(0)``), then per band :func:`_trace_band` (:func:`_aperture_rays`,
+    :func:`_film_hits`, :func:`_chief_film_x_mm`, :func:`_store_band`) until no ray passes at the rim of
+    the entrance disc, and :meth:`_MapState.psf_map`.
     """
     t0 = time.perf_counter()
-    trace = tracer or _trace
+    h, lam = _checked_heights_and_wavelengths(sensor_z_mm, object_distance_mm, field_heights_mm, wavelengths_nm)
+    fields, h_near = _traced_fields_mm(h)
+    r_clear = _entrance_radius_mm(lens)
+    radius = entrance_radius_mm or 1.15 * r_clear + min(0.5, 0.2 * r_clear)
+    rng = np.random.default_rng(seed)
+    n_side = int(math.ceil(math.sqrt(rays_per_psf)))
+    st = _MapState.empty(lam.size, fields.size - 1, n_side * n_side)
+    if reference not in ("chief", "centroid"):
+        raise ValueError(f"reference must be 'chief' or 'centroid', got {reference!r}")
+    setup = _BandSetup(lens=lens, trace=tracer or _trace, chief_trace=chief_tracer or tracer or _trace,
+                       fields_mm=fields, h_near_mm=h_near, sensor_z_mm=sensor_z_mm,
+                       object_distance_mm=object_distance_mm, entrance_z_mm=entrance_z_mm, reference=reference,
+                       chief_dirs=_chief_directions(lens, fields, object_distance_mm))
+    for _attempt in range(4):
+        rim_hits = 0
+        for b in range(lam.size):
+            rim_hits += _trace_band(setup, st, b, float(lam[b]), radius, rng)
+        if rim_hits == 0:
+            break
+        radius *= 1.25                                    # the disc clipped the bundle: enlarge, retrace
+    else:
+        raise PSFMapError(f"rays still pass at the rim of a {radius:.3g} mm entrance disc: the lens' aperture "
+                          "data look inconsistent")
+    info = {"rays_per_psf": st.n, "entrance_radius_mm": radius, "entrance_z_mm": entrance_z_mm,
+            "trace_time_s": st.trace_s, "total_time_s": time.perf_counter() - t0, "seed": seed,
+            "rays_traced": int(st.n * fields.size * lam.size), "reference": reference,
+            "reference_fallbacks": st.n_fallback, "centroid_heights_mm": st.centroid_h.tolist()}
+    return st.psf_map(lens, sensor_z_mm, object_distance_mm, lam, h, info)
+
+
+def _checked_heights_and_wavelengths(sensor_z_mm, object_distance_mm, field_heights_mm,
+                                     wavelengths_nm) -> tuple[np.ndarray, np.ndarray]:
+    """Validated field heights ``h`` (mm, the axis 0 prepended if missing) and wavelengths (nm), both 1-D."""
     if not (np.isfinite(object_distance_mm) and object_distance_mm > 0):
         raise ValueError(f"object_distance_mm must be a positive distance, got {object_distance_mm!r}")
     if not np.isfinite(sensor_z_mm):
@@ -449,116 +486,185 @@ def compute_psf_map(lens, *, sensor_z_mm: float, object_distance_mm: float, fiel
     lam = np.atleast_1d(np.asarray(wavelengths_nm, dtype=np.float64)).ravel()
     if lam.size == 0 or np.any(~np.isfinite(lam)) or np.any(lam <= 0):
         raise ValueError(f"wavelengths_nm must be positive and finite, got {lam.tolist()}")
-    hmax = float(h[-1]) if h[-1] > 0 else 1.0
-    h_near = 1e-2 * hmax                                   # near-axis field for g'(0)
-    fields = np.concatenate([h, [h_near]])
-    nf = fields.size
-    r_clear = _entrance_radius_mm(lens)
-    radius = entrance_radius_mm or 1.15 * r_clear + min(0.5, 0.2 * r_clear)
-    rng = np.random.default_rng(seed)
-    n_side = int(math.ceil(math.sqrt(rays_per_psf)))
-    n = n_side * n_side
-    nb = lam.size
-    out = {k: np.zeros((nb, nf - 1, n), dtype=np.float32) for k in ("rad", "tan", "w")}
-    counts = {k: np.zeros((nb, nf - 1), dtype=np.int64) for k in ("traced", "alive", "tir", "clipped")}
-    image_h = np.zeros((nb, nf - 1))
-    thr = np.zeros((nb, nf - 1))
-    mag0 = np.zeros(nb)
-    centroid_h = np.zeros((nb, nf - 1))
-    trace_s = 0.0
-    n_fallback = 0
-    if reference not in ("chief", "centroid"):
-        raise ValueError(f"reference must be 'chief' or 'centroid', got {reference!r}")
+    return h, lam
+
+
+def _traced_fields_mm(h_mm: np.ndarray) -> tuple[np.ndarray, float]:
+    """The traced display heights: ``h_mm`` plus, last, a near-axis field (1 % of the largest) for ``g'(0)``."""
+    hmax = float(h_mm[-1]) if h_mm[-1] > 0 else 1.0
+    h_near = 1e-2 * hmax
+    return np.concatenate([h_mm, [h_near]]), h_near
+
+
+def _chief_directions(lens, fields_mm: np.ndarray, object_distance_mm: float) -> np.ndarray:
+    """(F, 3) unit directions from each display point ``(h, 0, -d)`` to the stop centre (the chief rays)."""
+    nf = fields_mm.size
     stop = getattr(lens, "stop", None)
     z_stop = float(stop.z_mm) if stop is not None else 0.0
-    chief_dirs = np.stack([-fields, np.zeros(nf), np.full(nf, z_stop + object_distance_mm)], axis=1)
+    chief_dirs = np.stack([-fields_mm, np.zeros(nf), np.full(nf, z_stop + object_distance_mm)], axis=1)
     chief_dirs /= np.linalg.norm(chief_dirs, axis=1)[:, None]
-    for _attempt in range(4):
-        rim_hits = 0
-        for b in range(nb):
-            ax, ay = stratified_disc(n, radius, rng)
-            # same aperture pattern for every field, turned by a random angle per field (decorrelates)
-            ox = np.repeat(fields, n)
-            angles = rng.uniform(0, 2 * np.pi, nf)
-            angles[-1] = angles[0]      # common random numbers: g'(0) from a centroid difference
-            rot = np.repeat(angles, n)
-            axx = np.tile(ax, nf) * np.cos(rot) - np.tile(ay, nf) * np.sin(rot)
-            ayy = np.tile(ax, nf) * np.sin(rot) + np.tile(ay, nf) * np.cos(rot)
-            origins = np.stack([ox, np.zeros_like(ox), np.full_like(ox, -object_distance_mm)], axis=1)
-            d = np.stack([axx - ox, ayy, np.full_like(ox, entrance_z_mm + object_distance_mm)], axis=1)
-            rho = np.linalg.norm(d, axis=1)
-            d /= rho[:, None]
-            cos2 = d[:, 2] ** 2
-            ts = time.perf_counter()
-            res = trace(lens, origins, d, float(lam[b]))
-            trace_s += time.perf_counter() - ts
-            alive = np.asarray(res.alive, dtype=bool)
-            pos = np.asarray(res.positions, dtype=np.float64)
-            dirs = np.asarray(res.directions, dtype=np.float64)
-            tw = np.where(alive, np.asarray(res.weight, dtype=np.float64), 0.0)
-            dz = dirs[:, 2]
-            ok = alive & (dz > 0) & (tw > 0)
-            tt = np.where(ok, (sensor_z_mm - pos[:, 2]) / np.where(ok, dz, 1.0), 0.0)
-            if np.any(ok & (tt < -1e-9)):
-                raise PSFMapError(f"sensor_z_mm = {sensor_z_mm} lies in front of the lens' last surface "
-                                  f"(rays would have to go backwards to reach it)")
-            fx = np.where(ok, pos[:, 0] + tt * dirs[:, 0], 0.0)
-            fy = np.where(ok, pos[:, 1] + tt * dirs[:, 1], 0.0)
-            w = np.where(ok, tw * cos2 / rho**2 * (math.pi * radius**2 / n), 0.0)
-            # reference point of each PSF: the chief ray (to the stop centre), smooth in h
-            ch = (chief_tracer or trace)(lens, np.stack([fields, np.zeros(nf), np.full(nf, -object_distance_mm)], axis=1),
-                       chief_dirs, float(lam[b]))
-            ch_ok = np.asarray(ch.alive, dtype=bool) & (np.asarray(ch.directions)[:, 2] > 0)
-            ch_dz = np.where(ch_ok, np.asarray(ch.directions)[:, 2], 1.0)
-            ch_x = np.asarray(ch.positions)[:, 0] + (sensor_z_mm - np.asarray(ch.positions)[:, 2]) / ch_dz \
-                * np.asarray(ch.directions)[:, 0]
-            r_ap = np.hypot(axx, ayy)
-            rim_hits += int(np.sum(ok & (r_ap > 0.97 * radius)))
-            tir = np.asarray(getattr(res, "tir", np.zeros_like(alive)), dtype=bool)
-            clipped = np.asarray(getattr(res, "clipped", np.zeros_like(alive)), dtype=bool)
-            xc_axis = 0.0
-            for f in range(nf):
-                sl = slice(f * n, (f + 1) * n)
-                wf = w[sl]
-                tot = wf.sum()
-                if not tot > 0:
-                    raise PSFMapError(f"no light from the display point at h = {fields[f]:.4g} mm reaches the "
-                                      f"film at {lam[b]:.1f} nm (all rays clipped or totally reflected)")
-                x_centroid = float(np.sum(wf * fx[sl]) / tot)
-                # on axis the chief ray is the axis itself (x = 0 exactly, whatever a mesh does at its
-                # centre vertex); elsewhere fall back to the centroid where the chief ray is blocked
-                use_chief = reference == "chief" and (fields[f] == 0.0 or bool(ch_ok[f]))
-                xc = (0.0 if fields[f] == 0.0 else float(ch_x[f])) if use_chief else x_centroid
-                if f == 0:
-                    xc_axis = xc
-                if f == nf - 1:
-                    mag0[b] = abs(xc - xc_axis) / h_near
-                    continue
-                centroid_h[b, f] = abs(x_centroid)
-                n_fallback += int(reference == "chief" and not use_chief)
-                e = math.copysign(1.0, xc) if fields[f] > 0 else -1.0
-                out["rad"][b, f] = np.where(ok[sl], (fx[sl] - xc) * e, 0.0)
-                out["tan"][b, f] = np.where(ok[sl], fy[sl], 0.0)
-                out["w"][b, f] = wf / tot
-                image_h[b, f] = abs(xc) if fields[f] > 0 else 0.0
-                thr[b, f] = tot
-                counts["traced"][b, f] = n
-                counts["alive"][b, f] = int(np.sum(ok[sl]))
-                counts["tir"][b, f] = int(np.sum(tir[sl]))
-                counts["clipped"][b, f] = int(np.sum(clipped[sl]))
-        if rim_hits == 0:
-            break
-        radius *= 1.25                                    # the disc clipped the bundle: enlarge, retrace
-    else:
-        raise PSFMapError(f"rays still pass at the rim of a {radius:.3g} mm entrance disc: the lens' aperture "
-                          "data look inconsistent")
-    info = {"rays_per_psf": n, "entrance_radius_mm": radius, "entrance_z_mm": entrance_z_mm,
-            "trace_time_s": trace_s, "total_time_s": time.perf_counter() - t0, "seed": seed,
-            "rays_traced": int(n * nf * nb), "reference": reference, "reference_fallbacks": n_fallback,
-            "centroid_heights_mm": centroid_h.tolist()}
-    return PSFMap(lens_name=str(getattr(lens, "name", "lens")), sensor_z_mm=float(sensor_z_mm),
-                  object_distance_mm=float(object_distance_mm), wavelengths_nm=lam, field_heights_mm=h,
-                  image_heights_mm=image_h, axial_magnification=mag0, throughput_sr=thr,
-                  radial_mm=out["rad"], tangential_mm=out["tan"], weight=out["w"],
-                  n_traced=counts["traced"], n_alive=counts["alive"], n_tir=counts["tir"],
-                  n_clipped=counts["clipped"], info=info)
+    return chief_dirs
+
+
+@dataclass
+class _BandSetup:
+    """What every band of :func:`compute_psf_map` shares: the lens, tracers, fields and geometry."""
+
+    lens: object
+    trace: object
+    chief_trace: object
+    fields_mm: np.ndarray
+    h_near_mm: float
+    sensor_z_mm: float
+    object_distance_mm: float
+    entrance_z_mm: float
+    reference: str
+    chief_dirs: np.ndarray
+
+
+@dataclass
+class _MapState:
+    """The arrays :func:`compute_psf_map` fills band by band (``F`` fields without the near-axis one)."""
+
+    n: int
+    rad: np.ndarray            # (B, F, n) float32 radial offsets, mm
+    tan: np.ndarray            # (B, F, n) float32 tangential offsets, mm
+    w: np.ndarray              # (B, F, n) float32 normalised weights
+    counts: dict               # traced / alive / tir / clipped, each (B, F) int64
+    image_h_mm: np.ndarray     # (B, F)
+    thr_sr: np.ndarray         # (B, F)
+    mag0: np.ndarray           # (B,)
+    centroid_h: np.ndarray     # (B, F)
+    trace_s: float = 0.0
+    n_fallback: int = 0
+
+    @classmethod
+    def empty(cls, nb: int, nf: int, n: int) -> "_MapState":
+        out = {k: np.zeros((nb, nf, n), dtype=np.float32) for k in ("rad", "tan", "w")}
+        counts = {k: np.zeros((nb, nf), dtype=np.int64) for k in ("traced", "alive", "tir", "clipped")}
+        return cls(n=n, rad=out["rad"], tan=out["tan"], w=out["w"], counts=counts, image_h_mm=np.zeros((nb, nf)),
+                   thr_sr=np.zeros((nb, nf)), mag0=np.zeros(nb), centroid_h=np.zeros((nb, nf)))
+
+    def psf_map(self, lens, sensor_z_mm, object_distance_mm, lam, h, info) -> PSFMap:
+        return PSFMap(lens_name=str(getattr(lens, "name", "lens")), sensor_z_mm=float(sensor_z_mm),
+                      object_distance_mm=float(object_distance_mm), wavelengths_nm=lam, field_heights_mm=h,
+                      image_heights_mm=self.image_h_mm, axial_magnification=self.mag0, throughput_sr=self.thr_sr,
+                      radial_mm=self.rad, tangential_mm=self.tan, weight=self.w,
+                      n_traced=self.counts["traced"], n_alive=self.counts["alive"], n_tir=self.counts["tir"],
+                      n_clipped=self.counts["clipped"], info=info)
+
+
+def _trace_band(setup: _BandSetup, st: _MapState, b: int, lam_nm: float, radius_mm: float,
+                rng: np.random.Generator) -> int:
+    """Trace every field of band ``b`` and store its PSFs in ``st``; returns the rays passing at the disc's rim."""
+    ox, axx, ayy, origins, d, rho, cos2 = _aperture_rays(setup.fields_mm, st.n, radius_mm, setup.object_distance_mm,
+                                                         setup.entrance_z_mm, rng)
+    ts = time.perf_counter()
+    res = setup.trace(setup.lens, origins, d, lam_nm)
+    st.trace_s += time.perf_counter() - ts
+    ok, fx, fy, w, tir, clipped = _film_hits(res, setup.sensor_z_mm, cos2, rho, radius_mm, st.n)
+    ch_ok, ch_x = _chief_film_x_mm(setup, lam_nm)
+    r_ap = np.hypot(axx, ayy)
+    rim_hits = int(np.sum(ok & (r_ap > 0.97 * radius_mm)))
+    _store_band(setup, st, b, lam_nm, ok, fx, fy, w, tir, clipped, ch_ok, ch_x)
+    return rim_hits
+
+
+def _aperture_rays(fields_mm, n: int, radius_mm: float, object_distance_mm: float, entrance_z_mm: float,
+                   rng: np.random.Generator):
+    """Rays from every display point ``(h, 0, -d)`` to a stratified entrance disc, ``F * n`` of them.
+
+    The same aperture pattern for every field, turned by a random angle per field (decorrelates); the
+    near-axis field (last) shares the axis' angle (common random numbers: ``g'(0)`` from a centroid
+    difference). Returns the origins' x (mm), the disc points (mm), origins, unit directions, the
+    distances ``rho`` (mm) to the disc and ``cos²θ``.
+    """
+    nf = fields_mm.size
+    ax, ay = stratified_disc(n, radius_mm, rng)
+    ox = np.repeat(fields_mm, n)
+    angles = rng.uniform(0, 2 * np.pi, nf)
+    angles[-1] = angles[0]
+    rot = np.repeat(angles, n)
+    axx = np.tile(ax, nf) * np.cos(rot) - np.tile(ay, nf) * np.sin(rot)
+    ayy = np.tile(ax, nf) * np.sin(rot) + np.tile(ay, nf) * np.cos(rot)
+    origins = np.stack([ox, np.zeros_like(ox), np.full_like(ox, -object_distance_mm)], axis=1)
+    d = np.stack([axx - ox, ayy, np.full_like(ox, entrance_z_mm + object_distance_mm)], axis=1)
+    rho = np.linalg.norm(d, axis=1)
+    d /= rho[:, None]
+    cos2 = d[:, 2] ** 2
+    return ox, axx, ayy, origins, d, rho, cos2
+
+
+def _film_hits(res, sensor_z_mm: float, cos2, rho_mm, radius_mm: float, n: int):
+    """Where the traced rays meet the film plane and their share ``T cos²θ/ρ² · A/N`` [sr] of ``P``.
+
+    Returns ``ok`` (reached the film), ``fx, fy`` (mm, 0 where not ok), the weights, and the TIR and
+    clipped flags.
+    """
+    alive = np.asarray(res.alive, dtype=bool)
+    pos = np.asarray(res.positions, dtype=np.float64)
+    dirs = np.asarray(res.directions, dtype=np.float64)
+    tw = np.where(alive, np.asarray(res.weight, dtype=np.float64), 0.0)
+    dz = dirs[:, 2]
+    ok = alive & (dz > 0) & (tw > 0)
+    tt = np.where(ok, (sensor_z_mm - pos[:, 2]) / np.where(ok, dz, 1.0), 0.0)
+    if np.any(ok & (tt < -1e-9)):
+        raise PSFMapError(f"sensor_z_mm = {sensor_z_mm} lies in front of the lens' last surface "
+                          f"(rays would have to go backwards to reach it)")
+    fx = np.where(ok, pos[:, 0] + tt * dirs[:, 0], 0.0)
+    fy = np.where(ok, pos[:, 1] + tt * dirs[:, 1], 0.0)
+    w = np.where(ok, tw * cos2 / rho_mm**2 * (math.pi * radius_mm**2 / n), 0.0)
+    tir = np.asarray(getattr(res, "tir", np.zeros_like(alive)), dtype=bool)
+    clipped = np.asarray(getattr(res, "clipped", np.zeros_like(alive)), dtype=bool)
+    return ok, fx, fy, w, tir, clipped
+
+
+def _chief_film_x_mm(setup: _BandSetup, lam_nm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The chief rays (to the stop centre, smooth in ``h``): whether each reaches the film, and its film x (mm)."""
+    fields, nf = setup.fields_mm, setup.fields_mm.size
+    ch = setup.chief_trace(setup.lens, np.stack([fields, np.zeros(nf), np.full(nf, -setup.object_distance_mm)],
+                                                axis=1), setup.chief_dirs, lam_nm)
+    ch_ok = np.asarray(ch.alive, dtype=bool) & (np.asarray(ch.directions)[:, 2] > 0)
+    ch_dz = np.where(ch_ok, np.asarray(ch.directions)[:, 2], 1.0)
+    ch_x = np.asarray(ch.positions)[:, 0] + (setup.sensor_z_mm - np.asarray(ch.positions)[:, 2]) / ch_dz \
+        * np.asarray(ch.directions)[:, 0]
+    return ch_ok, ch_x
+
+
+def _store_band(setup: _BandSetup, st: _MapState, b: int, lam_nm: float, ok, fx, fy, w, tir, clipped,
+                ch_ok, ch_x) -> None:
+    """Centre each field's hits on its reference point and store offsets, weights, ``P``, ``g`` and counts.
+
+    The last (near-axis) field only gives ``g'(0)``, from its reference point's distance to the axis'.
+    """
+    fields, nf, n = setup.fields_mm, setup.fields_mm.size, st.n
+    xc_axis = 0.0
+    for f in range(nf):
+        sl = slice(f * n, (f + 1) * n)
+        wf = w[sl]
+        tot = wf.sum()
+        if not tot > 0:
+            raise PSFMapError(f"no light from the display point at h = {fields[f]:.4g} mm reaches the "
+                              f"film at {lam_nm:.1f} nm (all rays clipped or totally reflected)")
+        x_centroid = float(np.sum(wf * fx[sl]) / tot)
+        # on axis the chief ray is the axis itself (x = 0 exactly, whatever a mesh does at its
+        # centre vertex); elsewhere fall back to the centroid where the chief ray is blocked
+        use_chief = setup.reference == "chief" and (fields[f] == 0.0 or bool(ch_ok[f]))
+        xc = (0.0 if fields[f] == 0.0 else float(ch_x[f])) if use_chief else x_centroid
+        if f == 0:
+            xc_axis = xc
+        if f == nf - 1:
+            st.mag0[b] = abs(xc - xc_axis) / setup.h_near_mm
+            continue
+        st.centroid_h[b, f] = abs(x_centroid)
+        st.n_fallback += int(setup.reference == "chief" and not use_chief)
+        e = math.copysign(1.0, xc) if fields[f] > 0 else -1.0
+        st.rad[b, f] = np.where(ok[sl], (fx[sl] - xc) * e, 0.0)
+        st.tan[b, f] = np.where(ok[sl], fy[sl], 0.0)
+        st.w[b, f] = wf / tot
+        st.image_h_mm[b, f] = abs(xc) if fields[f] > 0 else 0.0
+        st.thr_sr[b, f] = tot
+        st.counts["traced"][b, f] = n
+        st.counts["alive"][b, f] = int(np.sum(ok[sl]))
+        st.counts["tir"][b, f] = int(np.sum(tir[sl]))
+        st.counts["clipped"][b, f] = int(np.sum(clipped[sl]))
