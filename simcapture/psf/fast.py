@@ -336,7 +336,13 @@ class FastRenderer:
         return float(self._pilot.film_radius_mm(0, h_mm))
 
     def prepare(self, panel: PanelGeometry) -> None:
-        """Trace the PSF map and build the per-band operators for sources within ``panel``."""
+        """Trace the PSF map and build the per-band operators for sources within ``panel``.
+
+        The stages: :meth:`_traced_map_and_padding` (the PSF map out to where the display's image ends,
+        and the padding of the film grid), then per band :meth:`_band_operator` (the eigen-PSF operator,
+        from :func:`_node_kernels`) and :func:`_source_coords` (display height and ``P/J`` of each padded
+        film pixel).
+        """
         key = panel.key
         if key == self._panel_key:
             return
@@ -344,38 +350,7 @@ class FastRenderer:
         s, film, lam = self.settings, self.grid, self.wavelengths_nm
         ss = s.supersample
         core_half, tail_factor = s.core_half_px * ss, s.tail_factor * ss
-        p = film.pitch_mm
-        hx, hy = panel.nominal_half_extent_mm(**self._pose_kw())
-        hc = math.hypot(hx, hy)
-        h_pilot_max = float(self._pilot.field_heights_mm[-1])
-        g_max = self._g(min(hc, h_pilot_max))
-        # film extent of the display's image (barrel or pincushion: bound by the edge and the corner)
-        ext_x = max(self._g(min(hx, h_pilot_max)), g_max * hx / hc) / p
-        ext_y = max(self._g(min(hy, h_pilot_max)), g_max * hy / hc) / p
-        r_film = film.corner_radius_px * p
-
-        def trace_map(r_max_mm):
-            radii = np.linspace(0.0, r_max_mm, s.n_rings)
-            heights = self._pilot.display_height_mm(0, radii[1:])
-            sub = self.sub_wavelengths_nm.shape[1]
-            m = compute_psf_map(self.lens, field_heights_mm=heights, wavelengths_nm=self.sub_wavelengths_nm.ravel(),
-                                rays_per_psf=max(16, s.rays_per_psf // sub), **self._kw())
-            return m.merge_wavelengths(sub)
-
-        def support(m):
-            half = int(m.support_half_px(pixel_pitch_um=film.pixel_pitch_um, energy=s.support_energy).max())
-            cap = s.max_half_px if s.max_half_px is not None else int(math.ceil(2 * film.corner_radius_px))
-            return min(half, int(cap))
-
-        m = trace_map(min(g_max, r_film))
-        half = support(m)
-        pad = int(min(half, max(0, math.ceil(ext_x - film.width_px / 2), math.ceil(ext_y - film.height_px / 2))))
-        if pad > 0 and g_max > r_film:
-            # the display's image reaches beyond the film: sources in the padding need PSFs too
-            r_pad = math.hypot(film.width_px / 2 + pad, film.height_px / 2 + pad) * p
-            m = trace_map(min(g_max, r_pad))
-            half = support(m)
-            pad = min(pad, half)
+        m, half, pad = self._traced_map_and_padding(panel)
         self.psf_map: PSFMap = m
         t_map = time.perf_counter() - t0
         # keep the coarse tail kernels at most ~2 x 80 + 1 coarse pixels wide (memory, set-up time):
@@ -388,44 +363,10 @@ class FastRenderer:
         self.captured_energy = np.zeros((lam.size, m.n_fields))
         self._src_coords = []
         rad_px, phi = pixel_polar(self.shape_padded, self.center_padded)
-        h_last = float(m.field_heights_mm[-1])
         for b in range(lam.size):
-            t1 = time.perf_counter()
-            ring_px = np.concatenate([[0.0], m.image_heights_mm[b, 1:] / p])
-            if np.any(np.diff(ring_px) <= 0):
-                raise PSFMapError(f"traced image heights of band {b} are not increasing: {ring_px.tolist()}")
-            arc = s.arc_spacing_px or float(np.mean(np.diff(ring_px)))
-            nodes = polar_nodes(ring_px, arc)
-            split = tail_factor > 1 and half > core_half + tail_factor
-            if split:
-                pairs = [m.split_kernels(b, int(i), pixel_pitch_um=film.pixel_pitch_um, core_half_px=core_half,
-                                         half_px=half, factor=tail_factor, angle_rad=float(a))
-                         for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)]
-                core = np.stack([q[0] for q in pairs])
-                tail = np.stack([q[1] for q in pairs])
-                del pairs
-            else:
-                core = np.stack([m.kernel(b, int(i), pixel_pitch_um=film.pixel_pitch_um, half_px=half,
-                                          angle_rad=float(a)) for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
-                tail = None
-            for f in range(m.n_fields):
-                j = nodes.first_node(f)
-                self.captured_energy[b, f] = float(core[j].sum() + (tail[j].sum() if tail is not None else 0.0))
-            op = split_operator(core, tail, nodes, self.shape_padded, self.center_padded, factor=tail_factor,
-                                rel_tol=s.rank_tol, max_rank=s.max_rank, tail_max_rank=s.tail_max_rank)
-            op.warm(workers=-1)         # eigen-PSF transforms: part of the one-off set-up
-            op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1,
-                           core_rank=op.core.rank, tail_rank=op.tail.rank if op.tail is not None else 0)
+            op, self.captured_energy[b] = self._band_operator(m, b, half, core_half, tail_factor)
             self.operators.append(op)
-            # source geometry: display height of each padded film pixel (inverse distortion of this
-            # band, extended linearly beyond the outermost traced field) and P/J there
-            r_mm = rad_px * p
-            tab_h = np.linspace(0.0, h_last, 2049)
-            tab_g = m.film_radius_mm(b, tab_h)
-            slope = (tab_h[-1] - tab_h[-2]) / (tab_g[-1] - tab_g[-2])
-            h_src = np.where(r_mm > tab_g[-1], tab_h[-1] + (r_mm - tab_g[-1]) * slope, np.interp(r_mm, tab_g, tab_h))
-            factor = m.irradiance_per_radiance_sr(b, np.minimum(h_src, h_last))
-            self._src_coords.append((h_src, factor))
+            self._src_coords.append(_source_coords(m, b, rad_px, film.pitch_mm))
         self._phi = phi
         self._panel_key = key
         self.info.update({"psf_map_s": t_map, "prepare_s": time.perf_counter() - t0, "half_px": half,
@@ -437,6 +378,81 @@ class FastRenderer:
                           "field_heights_mm": m.field_heights_mm.tolist(),
                           "captured_energy_min": float(self.captured_energy.min()),
                           "rays_traced": m.info["rays_traced"]})
+
+    def _film_extent(self, panel: PanelGeometry) -> tuple[float, float, float]:
+        """Film radius (mm) of the display's corner, and the half-extents (px) of its image along x and y.
+
+        Barrel or pincushion: the image's extent is bound by both the edge's and the corner's image.
+        """
+        p = self.grid.pitch_mm
+        hx, hy = panel.nominal_half_extent_mm(**self._pose_kw())
+        hc = math.hypot(hx, hy)
+        h_pilot_max = float(self._pilot.field_heights_mm[-1])
+        g_max_mm = self._g(min(hc, h_pilot_max))
+        ext_x_px = max(self._g(min(hx, h_pilot_max)), g_max_mm * hx / hc) / p
+        ext_y_px = max(self._g(min(hy, h_pilot_max)), g_max_mm * hy / hc) / p
+        return g_max_mm, ext_x_px, ext_y_px
+
+    def _traced_map_and_padding(self, panel: PanelGeometry) -> tuple[PSFMap, int, int]:
+        """The band PSF map out to the display image's film radius, the kernel half-width and the padding (px).
+
+        The film grid is padded (by up to the kernel half-width) only where the display's image reaches
+        beyond the film; then the map is traced again out to the padded film's corner.
+        """
+        film = self.grid
+        p = film.pitch_mm
+        g_max, ext_x, ext_y = self._film_extent(panel)
+        r_film = film.corner_radius_px * p
+        m = self._trace_map(min(g_max, r_film))
+        half = self._support_half_px(m)
+        pad = int(min(half, max(0, math.ceil(ext_x - film.width_px / 2), math.ceil(ext_y - film.height_px / 2))))
+        if pad > 0 and g_max > r_film:
+            # the display's image reaches beyond the film: sources in the padding need PSFs too
+            r_pad = math.hypot(film.width_px / 2 + pad, film.height_px / 2 + pad) * p
+            m = self._trace_map(min(g_max, r_pad))
+            half = self._support_half_px(m)
+            pad = min(pad, half)
+        return m, half, pad
+
+    def _trace_map(self, r_max_mm: float) -> PSFMap:
+        """PSF map of ``n_rings`` fields whose reference points are equally spaced on the film up to ``r_max_mm``."""
+        s = self.settings
+        radii = np.linspace(0.0, r_max_mm, s.n_rings)
+        heights = self._pilot.display_height_mm(0, radii[1:])
+        sub = self.sub_wavelengths_nm.shape[1]
+        m = compute_psf_map(self.lens, field_heights_mm=heights, wavelengths_nm=self.sub_wavelengths_nm.ravel(),
+                            rays_per_psf=max(16, s.rays_per_psf // sub), **self._kw())
+        return m.merge_wavelengths(sub)
+
+    def _support_half_px(self, m: PSFMap) -> int:
+        """Kernel half-width (px of the internal grid) holding ``support_energy`` of every PSF, capped."""
+        s, film = self.settings, self.grid
+        half = int(m.support_half_px(pixel_pitch_um=film.pixel_pitch_um, energy=s.support_energy).max())
+        cap = s.max_half_px if s.max_half_px is not None else int(math.ceil(2 * film.corner_radius_px))
+        return min(half, int(cap))
+
+    def _band_operator(self, m: PSFMap, b: int, half: int, core_half: int,
+                       tail_factor: int) -> tuple[SplitSVPSF, list[float]]:
+        """The warmed eigen-PSF operator of band ``b`` and the energy its kernels capture per traced field."""
+        s, film = self.settings, self.grid
+        t1 = time.perf_counter()
+        ring_px = np.concatenate([[0.0], m.image_heights_mm[b, 1:] / film.pitch_mm])
+        if np.any(np.diff(ring_px) <= 0):
+            raise PSFMapError(f"traced image heights of band {b} are not increasing: {ring_px.tolist()}")
+        arc = s.arc_spacing_px or float(np.mean(np.diff(ring_px)))
+        nodes = polar_nodes(ring_px, arc)
+        core, tail = _node_kernels(m, b, nodes, pixel_pitch_um=film.pixel_pitch_um, half_px=half,
+                                   core_half_px=core_half, tail_factor=tail_factor)
+        captured = []
+        for f in range(m.n_fields):
+            j = nodes.first_node(f)
+            captured.append(float(core[j].sum() + (tail[j].sum() if tail is not None else 0.0)))
+        op = split_operator(core, tail, nodes, self.shape_padded, self.center_padded, factor=tail_factor,
+                            rel_tol=s.rank_tol, max_rank=s.max_rank, tail_max_rank=s.tail_max_rank)
+        op.warm(workers=-1)         # eigen-PSF transforms: part of the one-off set-up
+        op.info.update(n_nodes=nodes.n_nodes, build_s=time.perf_counter() - t1,
+                       core_rank=op.core.rank, tail_rank=op.tail.rank if op.tail is not None else 0)
+        return op, captured
 
     # ------------------------------------------------------------------------------------------
     def source(self, band: int, radiance: np.ndarray, panel: PanelGeometry, *,
@@ -507,6 +523,42 @@ class FastRenderer:
             out[b] = np.maximum(img, 0.0)
         return out, {"render_s": time.perf_counter() - t0,
                      "negative_energy_fraction": neg / tot if tot > 0 else 0.0}
+
+
+def _node_kernels(m: PSFMap, b: int, nodes, *, pixel_pitch_um: float, half_px: int, core_half_px: int,
+                  tail_factor: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Band ``b``'s PSF at every polar node (its ring's PSF turned to its azimuth): ``(core, tail)`` stacks.
+
+    Split into a full-resolution core and a tail on the ``tail_factor``-binned grid when the support is
+    wider than the core; otherwise one ``(2 half_px + 1)²`` kernel per node and ``tail = None``.
+    """
+    split = tail_factor > 1 and half_px > core_half_px + tail_factor
+    if split:
+        pairs = [m.split_kernels(b, int(i), pixel_pitch_um=pixel_pitch_um, core_half_px=core_half_px,
+                                 half_px=half_px, factor=tail_factor, angle_rad=float(a))
+                 for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)]
+        core = np.stack([q[0] for q in pairs])
+        tail = np.stack([q[1] for q in pairs])
+        return core, tail
+    core = np.stack([m.kernel(b, int(i), pixel_pitch_um=pixel_pitch_um, half_px=half_px,
+                              angle_rad=float(a)) for i, a in zip(nodes.ring_of_node, nodes.angle_of_node)])
+    return core, None
+
+
+def _source_coords(m: PSFMap, b: int, rad_px: np.ndarray, pitch_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Display height (mm) of each padded film pixel at radius ``rad_px``, and ``P/J`` [sr] there.
+
+    The inverse distortion of band ``b``, tabulated up to the outermost traced field and extended
+    linearly beyond it (``P/J`` is held at its value there).
+    """
+    h_last = float(m.field_heights_mm[-1])
+    r_mm = rad_px * pitch_mm
+    tab_h = np.linspace(0.0, h_last, 2049)
+    tab_g = m.film_radius_mm(b, tab_h)
+    slope = (tab_h[-1] - tab_h[-2]) / (tab_g[-1] - tab_g[-2])
+    h_src = np.where(r_mm > tab_g[-1], tab_h[-1] + (r_mm - tab_g[-1]) * slope, np.interp(r_mm, tab_g, tab_h))
+    factor = m.irradiance_per_radiance_sr(b, np.minimum(h_src, h_last))
+    return h_src, factor
 
 
 def render_bands(lens, *, sensor_z_mm: float, object_distance_mm: float, film: FilmGrid, panel: PanelGeometry,
