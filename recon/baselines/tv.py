@@ -113,7 +113,43 @@ def tv_deconvolve(image, psf, mu: float = 2000.0, beta: float = 1.0, gamma: floa
         prior weights); ``adapt_rho`` enables residual balancing.
 
     Computation is in float64. Returns a :class:`TVResult` (image cropped back to (C, H, W)).
+
+    The stages: :func:`_checked_tv_input`, :func:`_padded_problem` (the periodic problem in Fourier
+    space), :func:`_initial_state`, then per iteration :func:`_admm_step` (x-, z- and dual updates),
+    :func:`_residuals` (when the stopping rule or residual balancing needs them) and
+    :func:`_rebalance_rho`.
     """
+    image, psf = _checked_tv_input(image, psf, mu, beta, gamma, iters)
+    t0 = time.perf_counter()
+    b0, prob, pad = _padded_problem(image, psf, mu, beta, gamma, pad_px, pad_mode)
+    st = _initial_state(prob, rho)
+    res = TVResult(image=b0)
+    res.objective_initial = prev = prob.objective(st.x)
+    for k in range(iters):
+        z1_old, z2_old, gp = _admm_step(prob, st)
+        f = prob.objective(st.x)
+        rel = abs(f - prev) / max(abs(f), 1e-300)
+        objective_stalled = tol > 0 and k + 1 >= min_iters and rel < tol
+        res_ok = False
+        if adapt_rho or objective_stalled:
+            r_p, r_d, res_ok = _residuals(prob, st, gp, z1_old, z2_old, res_tol)
+        res.objective.append(f)
+        res.rel_change.append(rel)
+        res.time_s.append(time.perf_counter() - t0)
+        res.rho.append(st.rho)
+        prev = f
+        res.iterations = k + 1
+        if objective_stalled and res_ok:
+            res.converged = True
+            break
+        if adapt_rho:
+            _rebalance_rho(st, r_p, r_d)
+    res.image = crop_image(st.x, pad).to(image.dtype)
+    return res
+
+
+def _checked_tv_input(image, psf, mu, beta, gamma, iters):
+    """``image`` (C, H, W) and ``psf`` as tensors, after checking shapes, weights and ``iters``."""
     image, psf = _check(image, psf)
     if image.ndim != 3:
         raise ValueError(f"tv_deconvolve: image must be (C, H, W), got {tuple(image.shape)}")
@@ -122,7 +158,45 @@ def tv_deconvolve(image, psf, mu: float = 2000.0, beta: float = 1.0, gamma: floa
             raise ValueError(f"tv_deconvolve: {name} must be finite and {'> 0' if name == 'mu' else '>= 0'}, got {v}")
     if iters < 1:
         raise ValueError(f"tv_deconvolve: iters must be >= 1, got {iters}")
-    t0 = time.perf_counter()
+    return image, psf
+
+
+@dataclass
+class _TVProblem:
+    """The padded periodic problem of :func:`tv_deconvolve` in Fourier space (all float64 / complex128)."""
+
+    b: torch.Tensor            # (C, H, W) padded blurry image
+    P: torch.Tensor            # (C, H, W) OTFs
+    P2: torch.Tensor           # |P|²
+    PHb: torch.Tensor          # Pᴴ b (spectrum)
+    dx: torch.Tensor           # (H, W) transfer function of d/dx
+    dy: torch.Tensor           # (H, W) transfer function of d/dy
+    D2: torch.Tensor           # |D|², (H, W)
+    pairs: list
+    mu: float
+    beta: float
+    gamma: float
+
+    def objective(self, x: torch.Tensor) -> float:
+        return tv_objective(x, self.b, self.P, self.mu, self.beta, self.gamma)
+
+    def solve(self, rhs: torch.Tensor, rho_: float) -> torch.Tensor:
+        """The x-update's per-frequency C x C system ``diag(a) - s 1 1ᵀ``, by Sherman–Morrison."""
+        C = self.b.shape[0]
+        s = rho_ * self.D2
+        a = self.mu * self.P2 + s * (1 + C)
+        ra = rhs / a
+        corr = s * ra.sum(0) / (1.0 - s * (1.0 / a).sum(0))
+        return ra + corr / a
+
+    def DH(self, v: torch.Tensor) -> torch.Tensor:
+        """Adjoint of _grad in Fourier space: (..., 2, H, W) real -> (..., H, W) spectrum."""
+        V = torch.fft.fft2(v)
+        return torch.conj(self.dx) * V[..., 0, :, :] + torch.conj(self.dy) * V[..., 1, :, :]
+
+
+def _padded_problem(image, psf, mu, beta, gamma, pad_px, pad_mode):
+    """``b0`` (the float64 input), the :class:`_TVProblem` on the padded image and the padding ``(ph, pw)``."""
     b0 = image.to(torch.float64)
     psf = psf.to(torch.float64)
     psf = psf / psf.sum(dim=(-2, -1), keepdim=True)
@@ -135,78 +209,84 @@ def tv_deconvolve(image, psf, mu: float = 2000.0, beta: float = 1.0, gamma: floa
     delta = torch.zeros((H, W), dtype=torch.float64)
     delta[0, 0] = 1.0
     dx, dy = torch.fft.fft2(_grad(delta))
-    D2 = dx.abs() ** 2 + dy.abs() ** 2                              # |D|², (H, W)
-    P2 = P.abs() ** 2
-    PHb = torch.conj(P) * torch.fft.fft2(b)
-    pairs = _pairs(C)
+    D2 = dx.abs() ** 2 + dy.abs() ** 2
+    prob = _TVProblem(b=b, P=P, P2=P.abs() ** 2, PHb=torch.conj(P) * torch.fft.fft2(b), dx=dx, dy=dy, D2=D2,
+                      pairs=_pairs(C), mu=mu, beta=beta, gamma=gamma)
+    return b0, prob, pad
 
-    def solve(rhs: torch.Tensor, rho_: float) -> torch.Tensor:
-        s = rho_ * D2
-        a = mu * P2 + s * (1 + C)
-        ra = rhs / a
-        corr = s * ra.sum(0) / (1.0 - s * (1.0 / a).sum(0))
-        return ra + corr / a
 
-    def DH(v: torch.Tensor) -> torch.Tensor:
-        """Adjoint of _grad in Fourier space: (..., 2, H, W) real -> (..., H, W) spectrum."""
-        V = torch.fft.fft2(v)
-        return torch.conj(dx) * V[..., 0, :, :] + torch.conj(dy) * V[..., 1, :, :]
+@dataclass
+class _ADMMState:
+    """The ADMM iterate: latent ``x``, its gradient ``g``, splits ``z1, z2``, scaled duals ``u1, u2``, ``rho``."""
 
+    x: torch.Tensor
+    g: torch.Tensor
+    z1: torch.Tensor
+    u1: torch.Tensor
+    z2: torch.Tensor
+    u2: torch.Tensor
+    rho: float
+
+
+def _initial_state(prob: _TVProblem, rho: float | None) -> _ADMMState:
+    """Start at ``x = b`` with ``z = K x`` and zero duals; ``rho`` default ``sqrt(μ max(β, 2γ))``."""
+    mu, beta, gamma, pairs = prob.mu, prob.beta, prob.gamma, prob.pairs
+    H, W = prob.b.shape[-2:]
     rho_ = float(rho) if rho is not None else math.sqrt(mu * max(beta, 2 * gamma, 1e-8 * mu))
-    x = b.clone()
+    x = prob.b.clone()
     g = _grad(x)
-    z1, u1 = g.clone(), torch.zeros_like(g)
     z2 = torch.stack([g[c] - g[l] for c, l in pairs]) if pairs else g.new_zeros((0, 2, H, W))
-    u2 = torch.zeros_like(z2)
-    res = TVResult(image=b0)
-    res.objective_initial = prev = tv_objective(x, b, P, mu, beta, gamma)
-    for k in range(iters):
-        rhs = mu * PHb + rho_ * DH(z1 - u1)
-        if pairs:
-            q = DH(z2 - u2)                                        # (n_pairs, H, W) spectra
-            for p_idx, (c, l) in enumerate(pairs):
-                rhs[c] = rhs[c] + rho_ * q[p_idx]
-                rhs[l] = rhs[l] - rho_ * q[p_idx]
-        x = torch.fft.ifft2(solve(rhs, rho_)).real
-        g = _grad(x)
-        z1_old, z2_old = z1, z2
-        z1 = _shrink(g + u1, beta / rho_)
-        u1 = u1 + g - z1
-        if pairs:
-            gp = torch.stack([g[c] - g[l] for c, l in pairs])
-            z2 = _shrink(gp + u2, 2 * gamma / rho_)
-            u2 = u2 + gp - z2
-        else:
-            gp = z2
-        f = tv_objective(x, b, P, mu, beta, gamma)
-        rel = abs(f - prev) / max(abs(f), 1e-300)
-        res_ok = False
-        if adapt_rho or (tol > 0 and k + 1 >= min_iters and rel < tol):
-            # residuals (Boyd et al. 2011, eq. 3.12-3.13): primal Kx - z, dual ρ Kᵀ(z - z_old)
-            r_p = math.sqrt(float(((g - z1) ** 2).sum() + ((gp - z2) ** 2).sum()))
-            r_d = rho_ * float(torch.linalg.vector_norm(_K_T(z1 - z1_old, z2 - z2_old, pairs)))
-            scale_p = max(math.sqrt(float((g**2).sum() + (gp**2).sum())),
-                          math.sqrt(float((z1**2).sum() + (z2**2).sum())), 1e-300)
-            scale_d = max(rho_ * float(torch.linalg.vector_norm(_K_T(u1, u2, pairs))), 1e-300)
-            res_ok = r_p <= res_tol * scale_p + 1e-12 and r_d <= res_tol * scale_d + 1e-12
-        res.objective.append(f)
-        res.rel_change.append(rel)
-        res.time_s.append(time.perf_counter() - t0)
-        res.rho.append(rho_)
-        prev = f
-        res.iterations = k + 1
-        if tol > 0 and k + 1 >= min_iters and rel < tol and res_ok:
-            res.converged = True
-            break
-        if adapt_rho:
-            if r_p > 10 * r_d and rho_ < 1e12:
-                rho_ *= 2.0
-                u1, u2 = u1 / 2.0, u2 / 2.0
-            elif r_d > 10 * r_p and rho_ > 1e-12:
-                rho_ /= 2.0
-                u1, u2 = u1 * 2.0, u2 * 2.0
-    res.image = crop_image(x, pad).to(image.dtype)
-    return res
+    return _ADMMState(x=x, g=g, z1=g.clone(), u1=torch.zeros_like(g), z2=z2, u2=torch.zeros_like(z2), rho=rho_)
+
+
+def _admm_step(prob: _TVProblem, st: _ADMMState):
+    """One ADMM iteration in place: exact x-update, shrinkage z-updates, dual updates.
+
+    Returns the previous ``z1, z2`` and ``gp`` (the channel-pair gradient differences of the new x),
+    which :func:`_residuals` needs.
+    """
+    rho_, pairs = st.rho, prob.pairs
+    rhs = prob.mu * prob.PHb + rho_ * prob.DH(st.z1 - st.u1)
+    if pairs:
+        q = prob.DH(st.z2 - st.u2)                                 # (n_pairs, H, W) spectra
+        for p_idx, (c, l) in enumerate(pairs):
+            rhs[c] = rhs[c] + rho_ * q[p_idx]
+            rhs[l] = rhs[l] - rho_ * q[p_idx]
+    st.x = torch.fft.ifft2(prob.solve(rhs, rho_)).real
+    st.g = g = _grad(st.x)
+    z1_old, z2_old = st.z1, st.z2
+    st.z1 = _shrink(g + st.u1, prob.beta / rho_)
+    st.u1 = st.u1 + g - st.z1
+    if pairs:
+        gp = torch.stack([g[c] - g[l] for c, l in pairs])
+        st.z2 = _shrink(gp + st.u2, 2 * prob.gamma / rho_)
+        st.u2 = st.u2 + gp - st.z2
+    else:
+        gp = st.z2
+    return z1_old, z2_old, gp
+
+
+def _residuals(prob: _TVProblem, st: _ADMMState, gp, z1_old, z2_old, res_tol: float) -> tuple[float, float, bool]:
+    """Primal ``Kx - z`` and dual ``ρ Kᵀ(z - z_old)`` residual norms (Boyd et al. 2011, eq. 3.12-3.13),
+    and whether both are below ``res_tol`` times their scales."""
+    g, z1, z2, rho_ = st.g, st.z1, st.z2, st.rho
+    r_p = math.sqrt(float(((g - z1) ** 2).sum() + ((gp - z2) ** 2).sum()))
+    r_d = rho_ * float(torch.linalg.vector_norm(_K_T(z1 - z1_old, z2 - z2_old, prob.pairs)))
+    scale_p = max(math.sqrt(float((g**2).sum() + (gp**2).sum())),
+                  math.sqrt(float((z1**2).sum() + (z2**2).sum())), 1e-300)
+    scale_d = max(rho_ * float(torch.linalg.vector_norm(_K_T(st.u1, st.u2, prob.pairs))), 1e-300)
+    res_ok = r_p <= res_tol * scale_p + 1e-12 and r_d <= res_tol * scale_d + 1e-12
+    return r_p, r_d, res_ok
+
+
+def _rebalance_rho(st: _ADMMState, r_p: float, r_d: float) -> None:
+    """Residual balancing (Boyd et al. 2011, Sec. 3.4.1): ρ x/÷ 2 when one residual exceeds 10x the other."""
+    if r_p > 10 * r_d and st.rho < 1e12:
+        st.rho *= 2.0
+        st.u1, st.u2 = st.u1 / 2.0, st.u2 / 2.0
+    elif r_d > 10 * r_p and st.rho > 1e-12:
+        st.rho /= 2.0
+        st.u1, st.u2 = st.u1 * 2.0, st.u2 * 2.0
 
 
 def tv_psf_map(image, psf_map, radius_px: float | None = None, n_azimuths: int | None = None,
