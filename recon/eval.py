@@ -34,7 +34,7 @@ import csv
 import io
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -131,20 +131,58 @@ def _fmt(vals) -> str:
 def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None = None,
              out: str | Path | None = None, opts: EvalOptions = EvalOptions()) -> dict:
     """Run the evaluation; returns ``{"summary": {method: {metric: (mean, std)}}, "rows": [...],
-    "out": path, "wiener_gamma": γ}`` and writes the files listed in the module notes."""
-    from simcapture.io import write_json, write_png, atomic_path
+    "out": path, "wiener_gamma": γ}`` and writes the files listed in the module notes.
+
+    The stages: :func:`_selected_records`, :func:`_checked_methods`, :func:`_method_fns` (baselines, with
+    Wiener's γ fitted if needed, and the checkpoints' models), :func:`_evaluate_sample` for each sample,
+    :func:`_write_worst_patches`, :func:`_summary`, :func:`_write_tables`, :func:`_summary_markdown`, and
+    the summary JSON and viewer page.
+    """
+    from simcapture.io import atomic_path, write_json
 
     from .viewer import write_viewer
 
     torch.set_num_threads(max(1, opts.num_threads))
     root = Path(data)
+    records, recs = _selected_records(root, opts)
+    out = Path(out) if out is not None else root / "eval"
+    methods, checkpoints = _checked_methods(methods, checkpoints)
+    fns, psf_map, gamma, gamma_scores = _method_fns(root, records, methods, checkpoints, opts)
+    all_methods = list(fns)
+
+    tally = _Tally(rows=[], patches={m: [] for m in all_methods}, viewer_rows=[],
+                   times={m: 0.0 for m in all_methods})
+    for rec in recs:
+        _evaluate_sample(root, rec, fns, psf_map, out, opts, tally)
+    rows = tally.rows
+    worst = _write_worst_patches(out, tally.patches)
+    summary, zone_keys = _summary(rows, all_methods, tally.times, tally.pixels)
+    _write_tables(out, rows, summary, zone_keys)
+    md_text = _summary_markdown(root, opts, len(recs), records, summary, gamma, gamma_scores)
+    with atomic_path(out / "summary.md") as tmp:
+        tmp.write_text(md_text)
+    write_json(out / "summary.json", {"summary": summary, "worst": worst, "wiener_gamma": gamma,
+                                      "wiener_gamma_scores": gamma_scores, "split": opts.split,
+                                      "n_images": len(recs), "data": str(root)})
+    write_viewer(out / "index.html", tally.viewer_rows, all_methods, summary_md=md_text,
+                 title=f"recon evaluation: {root.name} ({opts.split})")
+    return {"summary": summary, "rows": rows, "out": out, "wiener_gamma": gamma, "worst": worst,
+            "markdown": md_text}
+
+
+def _selected_records(root: Path, opts: EvalOptions) -> tuple[dict, list[dict]]:
+    """The manifest's records, and the done records of ``opts.split`` (at most ``opts.max_samples``)."""
     records = read_manifest(root)
     recs = [r for r in records.values() if r.get("status") == "done" and r.get("split") == opts.split]
     if not recs:
         raise DatasetError(f"no done samples in split {opts.split!r} of {str(root)!r}")
     if opts.max_samples:
         recs = recs[: opts.max_samples]
-    out = Path(out) if out is not None else root / "eval"
+    return records, recs
+
+
+def _checked_methods(methods, checkpoints) -> tuple[list[str], list[str]]:
+    """The baseline names (deduplicated, ``model`` removed: it stands for the checkpoints) and checkpoints."""
     checkpoints = list(checkpoints or [])
     methods = list(dict.fromkeys(methods))
     if "model" in methods:
@@ -154,6 +192,15 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
     for m in methods:
         if m not in BASELINES:
             raise ValueError(f"unknown method {m!r}; valid: {list(BASELINES) + ['model']}")
+    return methods, checkpoints
+
+
+def _method_fns(root: Path, records: dict, methods: list[str], checkpoints: list[str], opts: EvalOptions):
+    """``{name: capture (H, W, 3) -> estimate (H, W, 3)}`` for the baselines and each checkpoint's model.
+
+    Also returns the dataset's PSF map (None when only ``capture`` is asked for), Wiener's γ and the
+    scores of its fit (None when given or not needed).
+    """
     fns: dict[str, object] = {}
     psf_map, gamma, gamma_scores = None, opts.wiener_gamma, None
     if any(m != "capture" for m in methods):
@@ -173,44 +220,61 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
         while name in fns:
             name += "'"
         fns[name] = (lambda gen: (lambda c: predict(gen, c, device)))(g.to(device))
-    all_methods = list(fns)
+    return fns, psf_map, gamma, gamma_scores
 
-    rows, per_method_patches, viewer_rows = [], {m: [] for m in all_methods}, []
-    times = {m: 0.0 for m in all_methods}
-    pixels = 0
-    zones_cache = {}
-    for rec in recs:
-        s = load_sample(root, rec)
-        pixels += s.capture.shape[0] * s.capture.shape[1]
-        key = s.capture.shape[:2]
-        if key not in zones_cache:
-            zones_cache[key] = field_zones(key, psf_map.centre_xy_px if psf_map else None)
-        masks = zones_cache[key]
-        sid = s.sample_id
-        write_png(out / "images" / "capture" / f"{sid}.png", srgb_encode(s.capture))
-        write_png(out / "images" / "gt" / f"{sid}.png", srgb_encode(s.gt))
-        vrow = {"sample_id": sid, "capture": f"images/capture/{sid}.png", "gt": f"images/gt/{sid}.png",
-                "recon": {}, "metrics": {}}
-        for m, fn in fns.items():
-            t0 = time.perf_counter()
-            est = fn(s.capture)
-            times[m] += time.perf_counter() - t0
-            if not np.all(np.isfinite(est)):
-                raise FloatingPointError(f"method {m!r} returned NaN/inf for sample {sid!r}")
-            met = image_metrics(est, s.gt)
-            met.update(zone_metrics(est, s.gt, masks))
-            rows.append({"method": m, "sample_id": sid, **met})
-            safe_m = m.replace(":", "_")
-            rel = f"images/{safe_m}/{sid}.png"
-            write_png(out / rel, srgb_encode(est))
-            vrow["recon"][m] = rel
-            vrow["metrics"][m] = met
-            P = opts.patch_px
-            per_method_patches[m] += [(p, sid, y, x, [a[y:y + P, x:x + P].copy() for a in (s.capture, est, s.gt)])
-                                      for p, y, x in _patch_psnrs(est, s.gt, P)]
-            per_method_patches[m] = sorted(per_method_patches[m], key=lambda t: t[0])[: opts.worst_k]
-        viewer_rows.append(vrow)
-    # worst-k patches: capture | estimate | GT, sRGB, nearest x4
+
+@dataclass
+class _Tally:
+    """What :func:`evaluate` collects sample by sample."""
+
+    rows: list                                   # one metrics row per (method, sample)
+    patches: dict                                # method -> its worst-k patches so far (lowest PSNR first)
+    viewer_rows: list                            # one viewer row per sample
+    times: dict                                  # method -> seconds spent
+    pixels: int = 0
+    zones: dict = field(default_factory=dict)    # image shape -> field-zone masks
+
+
+def _evaluate_sample(root: Path, rec: dict, fns: dict, psf_map, out: Path, opts: EvalOptions, tally: _Tally) -> None:
+    """Run every method on one sample: its metrics rows, previews, worst-k patches, viewer row and times."""
+    from simcapture.io import write_png
+
+    s = load_sample(root, rec)
+    tally.pixels += s.capture.shape[0] * s.capture.shape[1]
+    key = s.capture.shape[:2]
+    if key not in tally.zones:
+        tally.zones[key] = field_zones(key, psf_map.centre_xy_px if psf_map else None)
+    masks = tally.zones[key]
+    sid = s.sample_id
+    write_png(out / "images" / "capture" / f"{sid}.png", srgb_encode(s.capture))
+    write_png(out / "images" / "gt" / f"{sid}.png", srgb_encode(s.gt))
+    vrow = {"sample_id": sid, "capture": f"images/capture/{sid}.png", "gt": f"images/gt/{sid}.png",
+            "recon": {}, "metrics": {}}
+    for m, fn in fns.items():
+        t0 = time.perf_counter()
+        est = fn(s.capture)
+        tally.times[m] += time.perf_counter() - t0
+        if not np.all(np.isfinite(est)):
+            raise FloatingPointError(f"method {m!r} returned NaN/inf for sample {sid!r}")
+        met = image_metrics(est, s.gt)
+        met.update(zone_metrics(est, s.gt, masks))
+        tally.rows.append({"method": m, "sample_id": sid, **met})
+        safe_m = m.replace(":", "_")
+        rel = f"images/{safe_m}/{sid}.png"
+        write_png(out / rel, srgb_encode(est))
+        vrow["recon"][m] = rel
+        vrow["metrics"][m] = met
+        P = opts.patch_px
+        tally.patches[m] += [(p, sid, y, x, [a[y:y + P, x:x + P].copy() for a in (s.capture, est, s.gt)])
+                             for p, y, x in _patch_psnrs(est, s.gt, P)]
+        tally.patches[m] = sorted(tally.patches[m], key=lambda t: t[0])[: opts.worst_k]
+    tally.viewer_rows.append(vrow)
+
+
+def _write_worst_patches(out: Path, per_method_patches: dict) -> dict:
+    """Worst-k patches per method as capture | estimate | GT strips (sRGB, nearest x4); their table."""
+    from simcapture.io import write_png
+
     worst = {}
     for m, items in per_method_patches.items():
         worst[m] = []
@@ -221,7 +285,11 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
             rel = f"worst/{m.replace(':', '_')}_{k:02d}.png"
             write_png(out / rel, strip)
             worst[m].append({"psnr_linear": p, "sample_id": sid, "y": y, "x": x, "file": rel})
+    return worst
 
+
+def _summary(rows: list, all_methods: list[str], times: dict, pixels: int) -> tuple[dict, list[str]]:
+    """Per method: (mean, population std) of each metric over the images, ``n`` and ``s_per_mpix``."""
     zone_keys = [f"{q}_{z}" for z in DEFAULT_ZONES for q in ("psnr", "ssim")]
     summary = {}
     for m in all_methods:
@@ -230,6 +298,12 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
                       for k in (*METRIC_KEYS, *zone_keys) if all(k in r for r in mr)}
         summary[m]["n"] = len(mr)
         summary[m]["s_per_mpix"] = times[m] / (pixels / 1e6)
+    return summary, zone_keys
+
+
+def _write_tables(out: Path, rows: list, summary: dict, zone_keys: list[str]) -> None:
+    """``per_image.csv`` and ``summary.csv``."""
+    from simcapture.io import atomic_path
 
     cols = ["method", "sample_id", *METRIC_KEYS, *zone_keys]
     buf = io.StringIO()
@@ -248,8 +322,13 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
                    + [f"{d['s_per_mpix']:.4f}"])
     with atomic_path(out / "summary.csv") as tmp:
         tmp.write_text(buf.getvalue())
+
+
+def _summary_markdown(root: Path, opts: EvalOptions, n_images: int, records: dict, summary: dict,
+                      gamma: float | None, gamma_scores) -> str:
+    """``summary.md``: conventions, a split-leak warning, Wiener's γ and the table of means ± std."""
     base = summary.get("capture", {}).get("psnr_linear", (None,))[0]
-    md = [f"# recon evaluation: {root} (split {opts.split}, {len(recs)} images)", "",
+    md = [f"# recon evaluation: {root} (split {opts.split}, {n_images} images)", "",
           "PSNR [dB] / SSIM with data_range = 1.0; estimates clipped to [0, 1]; mean ± std (population) over "
           "images; sRGB = IEC 61966-2-1 encoding of the linear images. SSIM: skimage's 7x7 uniform window; "
           "SSIM (G11): the released code's 11x11 Gaussian window, σ 1.5 (gaussian_weights, no sample covariance). Zones: normalised field radius "
@@ -272,16 +351,7 @@ def evaluate(data: str | Path, methods: list[str], checkpoints: list[str] | None
                   f"{_fmt_pair(d['ssim_linear_gauss'], 4)} | {_fmt_pair(d['psnr_srgb'])} | {_fmt_pair(d['ssim_srgb'], 4)} | "
                   f"{_fmt_pair(d['ssim_srgb_gauss'], 4)} | " + " | ".join(zc)
                   + f" | {d['s_per_mpix']:.3g} |")
-    md_text = "\n".join(md) + "\n"
-    with atomic_path(out / "summary.md") as tmp:
-        tmp.write_text(md_text)
-    write_json(out / "summary.json", {"summary": summary, "worst": worst, "wiener_gamma": gamma,
-                                      "wiener_gamma_scores": gamma_scores, "split": opts.split,
-                                      "n_images": len(recs), "data": str(root)})
-    write_viewer(out / "index.html", viewer_rows, all_methods, summary_md=md_text,
-                 title=f"recon evaluation: {root.name} ({opts.split})")
-    return {"summary": summary, "rows": rows, "out": out, "wiener_gamma": gamma, "worst": worst,
-            "markdown": md_text}
+    return "\n".join(md) + "\n"
 
 
 def _fmt_pair(mean_std, digits: int = 2) -> str:
