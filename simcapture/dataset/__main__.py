@@ -102,7 +102,9 @@ def main(argv=None) -> int:
                 err = st["mean_mc_rel_error"]
                 print(f"{st['out']}: {st['done']} done, {st['failed']} failed, {st['pending']} pending of "
                       f"{st['planned']} planned; {st['bytes'] / 2**20:.1f} MiB; "
-                      f"mean MC rel. error {'n/a' if err is None else f'{100 * err:.2f} %'}")
+                      f"mean MC rel. error {'n/a' if err is None else f'{100 * err:.2f} %'}"
+                      + ("" if st.get("mean_total_rel_error") is None
+                         else f", mean total rel. error {100 * st['mean_total_rel_error']:.2f} %"))
                 for split, counts in st["by_split"].items():
                     print(f"  {split}: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
                 for sid, reason in list(st["failures"].items())[:20]:

@@ -221,6 +221,7 @@ class AnalyticRenderer:
             "electrons_white": e_white,
             "spp": None,
             "mc_rel_error": 0.0,       # closed form: no Monte Carlo noise (sensor noise is modelled, not error)
+            "total_rel_error": 0.0,    # and no rendering bias: the image is the model's exact expectation
             "time_s": time.perf_counter() - t0,
         }
         io.write_json(out_dir / "capture.json", record)

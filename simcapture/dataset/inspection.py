@@ -21,7 +21,7 @@ import numpy as np
 
 from simcapture import io
 
-from .manifest import MANIFEST_NAME, latest_records, read_manifest
+from .manifest import MANIFEST_NAME, latest_records, mean_of, read_manifest
 from .worker import TMP_PREFIX, file_digests, run_sample
 
 __all__ = ["VerifyReport", "verify", "status", "reproduce"]
@@ -113,7 +113,6 @@ def status(out: str | Path) -> dict:
     for r in latest.values():
         by_split[r.get("split")][r.get("status")] += 1
     done = [r for r in latest.values() if r.get("status") == "done"]
-    errs = [r["mc_rel_error"] for r in done if isinstance(r.get("mc_rel_error"), (int, float))]
     planned = job.get("samples")
     return {
         "out": str(out),
@@ -124,7 +123,8 @@ def status(out: str | Path) -> dict:
         "by_split": {k: dict(v) for k, v in sorted(by_split.items(), key=lambda kv: str(kv[0]))},
         "records": len(records),
         "sample_time_s": sum(r.get("time_s") or 0.0 for r in latest.values()),
-        "mean_mc_rel_error": sum(errs) / len(errs) if errs else None,
+        "mean_mc_rel_error": mean_of(done, "mc_rel_error"),
+        "mean_total_rel_error": mean_of(done, "total_rel_error"),
         "bytes": sum(f["bytes"] for r in done for f in r.get("files", {}).values()),
         "failures": {r["sample_id"]: r.get("error") for r in latest.values() if r.get("status") == "failed"},
         "manifest_problems": problems,

@@ -36,7 +36,8 @@ from simcapture import io
 from .config import ConfigError, DatasetConfig, content_dict, content_sha256, load_config
 from .executors import WorkerCrashed, check_run_options, default_workers, run_tasks
 from .ray_executor import WorkerEnvironmentError
-from .manifest import MANIFEST_NAME, SCHEMA_VERSION, Manifest, files_have_recorded_sizes, latest_records, read_manifest
+from .manifest import (MANIFEST_NAME, SCHEMA_VERSION, Manifest, files_have_recorded_sizes, latest_records, mean_of,
+                       read_manifest)
 from .plan import SampleSpec, plan_samples
 from .sources import discover_sources
 from .worker import TMP_PREFIX, FatalOutputError, RendererSetupError, fatal_output_error, data_digest, is_fatal_output_error
@@ -68,6 +69,7 @@ class JobSummary:
     load_s: float = 0.0           # sum of renderer creation (scene load) times (this run)
     commit_s: float = 0.0         # driver: fsync, rename, manifest append (this run)
     mean_mc_rel_error: float | None = None
+    mean_total_rel_error: float | None = None
     disk_bytes: int = 0
     workers: int = 0
     executor: str = ""
@@ -88,6 +90,8 @@ class JobSummary:
 
     def format(self) -> str:
         err = "n/a" if self.mean_mc_rel_error is None else f"{100 * self.mean_mc_rel_error:.2f} %"
+        if self.mean_total_rel_error is not None:
+            err += f" (total with every estimated bias: {100 * self.mean_total_rel_error:.2f} %)"
         lines = [
             f"dataset {self.out}: {self.done} done, {self.failed} failed, {self.pending} pending of {self.planned} planned",
             f"this run: {self.run_done} done, {self.run_failed} failed, {self.skipped} already finished; "
@@ -248,7 +252,8 @@ def _record(spec: SampleSpec, result: dict, config_sha: str) -> dict:
         "schema": SCHEMA_VERSION, "sample_id": spec.sample_id, "index": spec.index, "split": spec.split,
         "status": result["status"], "error": result.get("error"), "source": spec.source, "params": params,
         "seed": spec.seed, "files": files if done else {}, "data_sha256": data_digest(files) if done else None,
-        "mc_rel_error": result.get("mc_rel_error"), "time_s": result.get("time_s"),
+        "mc_rel_error": result.get("mc_rel_error"), "total_rel_error": result.get("total_rel_error"),
+        "time_s": result.get("time_s"),
         "render_time_s": result.get("render_time_s"), "load_time_s": result.get("load_time_s"),
         "worker": result.get("worker"), "finished_utc": _utc_now(), "config_sha256": config_sha,
         "attempts": result.get("attempts", 1), **({"retries": result["retries"]} if result.get("retries") else {}),
@@ -263,8 +268,8 @@ def _dataset_state(specs: list[SampleSpec], latest: dict, samples_dir: Path, sum
     summary.done = len(done)
     summary.failed = sum(r.get("status") == "failed" for r in recs)
     summary.pending = summary.planned - summary.done - summary.failed
-    errs = [r["mc_rel_error"] for r in done if isinstance(r.get("mc_rel_error"), (int, float))]
-    summary.mean_mc_rel_error = sum(errs) / len(errs) if errs else None
+    summary.mean_mc_rel_error = mean_of(done, "mc_rel_error")
+    summary.mean_total_rel_error = mean_of(done, "total_rel_error")
     summary.disk_bytes = disk_usage_bytes(samples_dir)
 
 

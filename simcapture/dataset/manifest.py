@@ -14,7 +14,8 @@ A record (docs/ARCHITECTURE.md "Dataset layout")::
     sample_id, index, split, status ("done" | "failed"), error (reason or null),
     source {path, bytes, sha256}, params {method, scene, scene_sha256, lens, defines, overrides,
     crop {scale, u, v, px: [x0, y0, w, h]}, film_aspect, min_size_px, repeat}, seed,
-    files {name: {bytes, sha256}}, data_sha256 (over the image files), mc_rel_error,
+    files {name: {bytes, sha256}}, data_sha256 (over the image files), mc_rel_error, total_rel_error
+    (the capture's error budget total; absent in older manifests),
     time_s, render_time_s, load_time_s, finished_utc, config_sha256, schema,
     attempts (tries it took; 1 unless a Ray worker or node was lost), retries (why earlier tries were
     lost; only when there were any)
@@ -29,7 +30,7 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["files_have_recorded_sizes", "MANIFEST_NAME", "SCHEMA_VERSION", "TIMING_KEYS", "Manifest", "read_manifest", "latest_records",
+__all__ = ["files_have_recorded_sizes", "mean_of", "MANIFEST_NAME", "SCHEMA_VERSION", "TIMING_KEYS", "Manifest", "read_manifest", "latest_records",
            "comparable_record"]
 
 MANIFEST_NAME = "manifest.jsonl"
@@ -121,6 +122,12 @@ def latest_records(records: list[dict]) -> dict[str, dict]:
     for rec in records:
         out[rec["sample_id"]] = rec
     return out
+
+
+def mean_of(records: list[dict], key: str) -> float | None:
+    """Mean of a numeric field over the records that have it (None when none has: older manifests)."""
+    vals = [r[key] for r in records if isinstance(r.get(key), (int, float))]
+    return sum(vals) / len(vals) if vals else None
 
 
 def comparable_record(record: dict) -> dict:

@@ -191,7 +191,7 @@ def run_sample(task: dict) -> dict:
     t_start = time.perf_counter()
     p = task["params"]
     res = {"sample_id": task["sample_id"], "status": "failed", "error": None, "files": {}, "tmp_dir": None,
-           "crop_px": None, "mc_rel_error": None, "render_time_s": 0.0, "load_time_s": 0.0,
+           "crop_px": None, "mc_rel_error": None, "total_rel_error": None, "render_time_s": 0.0, "load_time_s": 0.0,
            "worker": task.get("worker") or f"{os.uname().nodename}:{os.getpid()}"}
 
     def finish(**kw):
@@ -258,5 +258,6 @@ def run_sample(task: dict) -> dict:
         if is_fatal_output_error(exc):
             raise fatal_output_error(exc, f"writing sample {task['sample_id']} failed") from None
         raise
-    mc = record.get("mc_rel_error") if isinstance(record, dict) else None
-    return finish(status="done", files=files, mc_rel_error=mc, render_time_s=render_time, tmp_dir=str(tmp))
+    rec = record if isinstance(record, dict) else {}
+    return finish(status="done", files=files, mc_rel_error=rec.get("mc_rel_error"),
+                  total_rel_error=rec.get("total_rel_error"), render_time_s=render_time, tmp_dir=str(tmp))

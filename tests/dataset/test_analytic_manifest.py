@@ -76,7 +76,7 @@ class TestAnalyticRenderer:
         flat = (slice(2, -2), np.r_[2:9, 24:30])
         assert np.abs(rgb[flat] - blurred[flat]).max() <= 0.5 * dn_step + 1e-6
         assert raw.min() >= 512 and np.all(raw == np.round(raw))
-        assert rec["mc_rel_error"] == 0.0
+        assert rec["mc_rel_error"] == 0.0 and rec["total_rel_error"] == 0.0
 
     def test_shot_noise_is_poisson(self):
         """Flat field: raw variance in electrons = mean electrons + read noise^2."""

@@ -65,6 +65,8 @@ def test_trace_dataset_serial_vs_pool_identical(tmp_path, image_dir):
     rec = next(iter(a.values()))
     # the record carries the simulator's error estimate and the session's parameters
     assert 0 < rec["mc_rel_error"] < 1
+    cap0 = json.loads((tmp_path / "serial" / "samples" / rec["sample_id"] / "capture.json").read_text())
+    assert rec["total_rel_error"] == cap0["total_rel_error"] >= rec["mc_rel_error"]  # the budget's total
     assert rec["params"]["defines"]["resolution"] == "32x24" and rec["params"]["method"] == "trace"
     sample = tmp_path / "pool" / "samples" / rec["sample_id"]
     cap = json.loads((sample / "capture.json").read_text())
