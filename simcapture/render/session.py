@@ -151,12 +151,13 @@ def _versions() -> dict:
 
 
 class _Display(NamedTuple):
-    """One capture's display stage: linear drive ``lin (H, W, 3)``, primaries' band radiance ``P (B, 3)``
-    and black-level band radiance ``black (B,)`` (W·sr⁻¹·m⁻²·nm⁻¹)."""
+    """One capture's display stage: linear drive ``lin (H, W, 3)``, primaries' band radiance ``P (B, 3)``,
+    black-level band radiance ``black (B,)`` (W·sr⁻¹·m⁻²·nm⁻¹) and the texture's resampling bias entry."""
 
     lin: np.ndarray
     P: np.ndarray
     black: np.ndarray
+    texture_bias: dict
 
 
 def _seed(*parts: int) -> int:
@@ -266,14 +267,42 @@ class CaptureSession:
 
     # ------------------------------------------------------------------------------------------------
     def _display_linear(self, image) -> np.ndarray:
+        """The displayed image's linear drive on the texture grid (see :meth:`_display_images`)."""
+        return self._display_images(image)[0]
+
+    def _display_images(self, image) -> tuple[np.ndarray, dict]:
+        """Linear drive on the texture grid ``(h, w, 3)`` and the texture's resampling bias entry.
+
+        The panel shows the image on its own pixels; where the texture grid is coarser, each texel is the
+        exact area mean of the panel pixels' linear light under it (:func:`_footprint_means`), as a camera
+        pixel integrates them. The bias entry compares film-pixel-footprint means of the texture against
+        those of the panel (0 when the texture is the panel grid).
+        """
         from simcapture.display import ImageFileError, linear_rgb, load_display_image
 
         img = load_image(image)
+        native = self.lcd.replace(texture_resolution_px=None)
         try:
-            code = load_display_image(img, self.lcd)
+            lin_native = linear_rgb(load_display_image(img, native), native)
         except ImageFileError as exc:
             raise ImageError(str(exc)) from None
-        return linear_rgb(code, self.lcd)
+        tw, th = self.lcd.grid_px
+        if (tw, th) == tuple(native.grid_px):
+            return lin_native, {"rel": 0.0, "method": "texture = the panel's native grid"}
+        # (clipped at 0: the integral image's differences leave ~1e-17 round-off on black areas)
+        lin = np.clip(np.stack([_footprint_means(lin_native[..., c], (th, tw)) for c in range(3)], axis=-1), 0.0, 1.0)
+        m = max(float(self.plan.display["magnification"]), 1e-9)
+        foot_mm = self.params.pixel_pitch_um * 1e-3 / m
+        w_mm, h_mm = self.lcd.shown_size_mm
+        shape = (max(1, int(round(h_mm / foot_mm))), max(1, int(round(w_mm / foot_mm))))
+        fa, fb = _footprint_means(lin.mean(axis=-1), shape), _footprint_means(lin_native.mean(axis=-1), shape)
+        mean = float(fb.mean())
+        bias = {"rel": float(np.sqrt(np.mean((fa - fb) ** 2)) / mean) if mean > 0 else 0.0,
+                "texture_px": [tw, th], "panel_px": list(native.grid_px),
+                "method": "texels are exact area means of the panel pixels; film-pixel-footprint means of the "
+                          "texture vs the panel (partial texels at footprint edges; before the lens blur: an "
+                          "upper bound)"}
+        return lin.astype(np.float32), bias
 
     def _band_radiance(self):
         from simcapture.display import black_band_radiance, primaries_band_radiance
@@ -361,7 +390,7 @@ class CaptureSession:
         sens, switches, qe, qe_display = self._sensor_stage(E, cfg, p)
         rgb, isp_info, gt_rgb = self._isp_stage(sens, E_gt, cfg, qe, qe_display)
         files, scale = self._write_files(out, sens, rgb, gt_rgb, E if save_bands else None)
-        budget = self._error_budget(p, rel_total, biases, gt_rgb, image)
+        budget = self._error_budget(p, rel_total, biases, gt_rgb, disp)
         total_time = time.perf_counter() - t_start
         record = self._record(
             p, image, K, cfg, sens, switches, isp_info, per_band, rel_total, scale, out, files,
@@ -395,9 +424,9 @@ class CaptureSession:
     def _display_stage(self, image, p: CaptureParams) -> "_Display | None":
         """Linear drive and band radiance of the displayed ``image``; None for a scene of its own emitters."""
         if self.scene.has_display:
-            lin = self._display_linear(image if image is not None else p.image)
+            lin, tex_bias = self._display_images(image if image is not None else p.image)
             P, black = self._band_radiance()
-            return _Display(lin, P, black)
+            return _Display(lin, P, black, tex_bias)
         if image is not None:
             raise ParameterError(f"scene {str(p.scene_file)!r} has no display: it renders its own emitters, "
                                  f"an image cannot be shown")
@@ -549,7 +578,8 @@ class CaptureSession:
             gt_rgb = apply_colour_matrix(gt_rgb, np.asarray(isp_info["colour_matrix"]))
         return rgb, isp_info, gt_rgb.astype(np.float32)
 
-    def _error_budget(self, p: CaptureParams, rel_mc: float, biases: dict, gt_rgb: np.ndarray, image) -> dict:
+    def _error_budget(self, p: CaptureParams, rel_mc: float, biases: dict, gt_rgb: np.ndarray,
+                      disp: "_Display | None") -> dict:
         """Every known error of the capture, each estimated, and their total (root sum of squares).
 
         Entries are relative to the mean signal (RMS over pixels). ``culling``: 0, nothing is culled (every
@@ -567,7 +597,8 @@ class CaptureSession:
         entries["band_discretisation"] = biases.pop("band_discretisation", None) or {
             "rel": 0.0, "method": f"dispersion={p.dispersion}: every sample refracts at its own wavelength"
             if p.dispersion == "continuous" else "no refractive lens: no dispersion"}
-        entries["texture_resampling"] = self._texture_bias(image)
+        entries["texture_resampling"] = disp.texture_bias if disp is not None else {
+            "rel": 0.0, "method": "no display: the scene's own emitters"}
         pitch_px = float(self.plan.gt.get("fit_rms_error_um", 0.0)) / p.pixel_pitch_um
         lum = gt_rgb.mean(axis=-1) if gt_rgb.ndim == 3 else gt_rgb
         gy, gx = np.gradient(lum.astype(np.float64))
@@ -582,28 +613,6 @@ class CaptureSession:
         total = float(np.sqrt(np.sum(np.square(rels)))) if rels else None
         return {"entries": entries, "total_rel_error": total,
                 "method": "root sum of squares of the entries (independent errors), relative to the mean signal"}
-
-    def _texture_bias(self, image) -> dict:
-        """Relative RMS change of the film-pixel-footprint averages when the image is shown on the texture
-        grid instead of the panel's own pixels (0 when the texture is the panel grid)."""
-        native = self.lcd.replace(texture_resolution_px=None)
-        if not self.scene.has_display or tuple(native.grid_px) == tuple(self.lcd.grid_px):
-            return {"rel": 0.0, "method": "texture = the panel's native grid"}
-        from simcapture.display import linear_rgb, load_display_image
-
-        img = load_image(image if image is not None else self.params.image)
-        a = linear_rgb(load_display_image(img, self.lcd), self.lcd).mean(axis=-1)
-        b = linear_rgb(load_display_image(img, native), native).mean(axis=-1)
-        m = max(float(self.plan.display["magnification"]), 1e-9)
-        foot_mm = self.params.pixel_pitch_um * 1e-3 / m
-        w_mm, h_mm = self.lcd.shown_size_mm
-        shape = (max(1, int(round(h_mm / foot_mm))), max(1, int(round(w_mm / foot_mm))))
-        fa, fb = _footprint_means(a, shape), _footprint_means(b, shape)
-        mean = float(fb.mean())
-        return {"rel": float(np.sqrt(np.mean((fa - fb) ** 2)) / mean) if mean > 0 else 0.0,
-                "texture_px": list(self.lcd.grid_px), "panel_px": list(native.grid_px),
-                "method": "displayed image on the texture grid vs the panel grid, both averaged exactly over film-pixel "
-                          "footprints on the panel (before the lens blur: an upper bound)"}
 
     def _write_files(self, out: Path, sens, rgb, gt_rgb, E: np.ndarray | None):
         """The data files (atomic; ``bands.exr`` when ``E`` is given); returns ``(files, preview_scale)``."""

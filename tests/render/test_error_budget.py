@@ -56,4 +56,22 @@ def test_texture_resampling_is_zero_at_native_texture(tmp_path):
     from simcapture.render.session import CaptureSession
 
     sess = CaptureSession("scenes/lcd_ideal.xml", SMALL | {"texture": "native", "spp": "2", "batches": "2"})
-    assert sess._texture_bias("skimage:astronaut")["rel"] == 0.0
+    assert sess._display_images("skimage:astronaut")[1]["rel"] == 0.0
+
+
+def test_coarse_texture_is_the_area_mean_of_the_panel_pixels():
+    """At a coarse preview (48x32 film: ~2 texels per film-pixel footprint, 60x40 texels for 3840x2160 panel
+    pixels) each texel is the exact mean of the panel's linear light under it: the image's mean light is kept
+    exactly. The film-footprint bias that remains is from partial texels at footprint edges (measured 9 % here,
+    4.6 % at 60x40, 2.2 % at the default 600x400); the Gaussian-anti-aliased resample of the source image that
+    the texture used to be missed the panel's footprint means by 24 % at 60x40 (2.6 % at 600x400)."""
+    from simcapture.display import linear_rgb, load_display_image
+    from simcapture.render.session import CaptureSession
+
+    sess = CaptureSession("scenes/lcd_ideal.xml", SMALL | {"spp": "2", "batches": "2"})
+    lin, bias = sess._display_images("skimage:astronaut")
+    native = sess.lcd.replace(texture_resolution_px=None)
+    full = linear_rgb(load_display_image(np.asarray(__import__("skimage.data").data.astronaut()), native), native)
+    assert lin.shape[:2] == tuple(reversed(sess.lcd.grid_px)) and lin.shape[0] < full.shape[0] / 10
+    assert lin.mean(axis=(0, 1)) == pytest.approx(full.mean(axis=(0, 1)), rel=1e-5)
+    assert 0.0 < bias["rel"] < 0.12
