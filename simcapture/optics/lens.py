@@ -146,6 +146,18 @@ class Lens:
         """Working f-number at infinity: focal length / stop diameter (stop = entrance pupil at the lens)."""
         return self.focal_length_mm / self.stop.diameter_mm
 
+    def relative_index(self, wavelength_nm):
+        """IOR of the lens material relative to the medium in front of it (the one eta of the lens mesh).
+
+        ``wavelength_nm``: scalar (returns a float) or array (returns an array); 1 for ideal/pinhole lenses.
+        Raises :class:`~simcapture.optics.materials.WavelengthRangeError` outside a material's range.
+        """
+        if self.kind != "refractive":
+            return np.ones_like(np.asarray(wavelength_nm, dtype=np.float64)) if np.ndim(wavelength_nm) else 1.0
+        s0 = self.surfaces[0]
+        n = s0.material_after.n(wavelength_nm) / s0.material_before.n(wavelength_nm)
+        return n if np.ndim(wavelength_nm) else float(n)
+
     def elements(self) -> list[tuple[int, int]]:
         """Index pairs (i, i+1) of surfaces that bound a solid (a non-air medium between them)."""
         out = []

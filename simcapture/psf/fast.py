@@ -455,6 +455,14 @@ class FastRenderer:
         return op, captured
 
     # ------------------------------------------------------------------------------------------
+    def _panel_coords(self, band: int, panel: PanelGeometry):
+        """Panel-local ``(x_mm, y_mm)`` of every padded film pixel's inverse-distorted point, and whether it
+        lies on the image area (pixels are squares of the panel: inside means ``|x| <= width/2``)."""
+        h_src, _ = self._src_coords[band]
+        x_mm, y_mm = panel.local_mm(h_src * np.cos(self._phi), h_src * np.sin(self._phi), **self._pose_kw())
+        inside = (np.abs(x_mm) <= panel.width_mm / 2) & (np.abs(y_mm) <= panel.height_mm / 2)
+        return x_mm, y_mm, inside
+
     def source(self, band: int, radiance: np.ndarray, panel: PanelGeometry, *,
                background_radiance: float = 0.0) -> np.ndarray:
         """Step 2: the display radiance mapped onto the padded film grid, times ``P/J`` (W·m⁻²·nm⁻¹)."""
@@ -467,16 +475,14 @@ class FastRenderer:
         hd, wd = rad.shape
         pw = panel.width_mm / wd
         ph = panel.height_mm / hd
-        h_src, factor = self._src_coords[band]
+        factor = self._src_coords[band][1]
         if self.settings.antialias:
             foot_px = min(pw, ph) * self.axial_magnification / self.grid.pitch_mm
             if foot_px < 1.0:
                 rad = ndimage.gaussian_filter(rad, sigma=max(0.0, (1.0 / foot_px - 1.0) / 2.0), mode="nearest")
-        x_mm, y_mm = panel.local_mm(h_src * np.cos(self._phi), h_src * np.sin(self._phi), **self._pose_kw())
+        x_mm, y_mm, inside = self._panel_coords(band, panel)
         col = x_mm / pw + (wd - 1) / 2
         row = (hd - 1) / 2 - y_mm / ph
-        # pixels are squares of the panel: inside the image area means |x| <= width/2
-        inside = (np.abs(x_mm) <= panel.width_mm / 2) & (np.abs(y_mm) <= panel.height_mm / 2)
         row, col = np.nan_to_num(row), np.nan_to_num(col)
         val = ndimage.map_coordinates(rad, [np.clip(row, 0, hd - 1), np.clip(col, 0, wd - 1)], order=1, mode="nearest")
         val = np.where(inside, val, background_radiance)
@@ -485,9 +491,7 @@ class FastRenderer:
     def footprint(self, panel: PanelGeometry, band: int = 0) -> np.ndarray:
         """Fraction ``(H, W)`` of each film pixel whose inverse-distorted point lies on the image area."""
         self.prepare(panel)
-        h_src, _ = self._src_coords[band]
-        x, y = panel.local_mm(h_src * np.cos(self._phi), h_src * np.sin(self._phi), **self._pose_kw())
-        inside = ((np.abs(x) <= panel.width_mm / 2) & (np.abs(y) <= panel.height_mm / 2)).astype(float)
+        inside = self._panel_coords(band, panel)[2].astype(float)
         H, W, ss, pad = self.film.height_px, self.film.width_px, self.settings.supersample, self.pad_px
         inside = inside[pad:pad + H * ss, pad:pad + W * ss]
         return inside.reshape(H, ss, W, ss).mean(axis=(1, 3))

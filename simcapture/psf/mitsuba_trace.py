@@ -95,16 +95,12 @@ class MitsubaMeshTracer:
         self._lens_shape = [s for s in self.scene.shapes() if s.id() == "lens"][0]
         self.build_time_s = time.perf_counter() - t0
 
-    def _eta(self, wavelength_nm: float) -> float:
-        s0 = self.lens.surfaces[0]
-        return float(s0.material_after.n(wavelength_nm) / s0.material_before.n(wavelength_nm))
-
     def __call__(self, lens, origins_mm, directions, wavelength_nm: float) -> MeshTraceResult:
         if lens is not self.lens:
             raise ValueError("MitsubaMeshTracer: called with a different lens than it was built for")
         o = np.asarray(origins_mm, dtype=np.float64)
         d = np.asarray(directions, dtype=np.float64)
-        eta = self._eta(float(wavelength_nm))    # raises WavelengthRangeError outside the material range
+        eta = self.lens.relative_index(float(wavelength_nm))    # raises WavelengthRangeError outside the material range
         n = len(o)
         pos = np.zeros((n, 3))
         dirs = np.zeros((n, 3))

@@ -251,7 +251,7 @@ def _display_plan(lcd) -> dict:
     w_mm, h_mm = lcd.shown_size_mm
     gw, gh = lcd.grid_px
     return {"shown_size_mm": [w_mm, h_mm], "grid_px": [gw, gh], "culled": False,
-            "center_local_mm": [0.0, 0.0], "half_size_mm": [w_mm / 2, h_mm / 2]}
+            "half_size_mm": [w_mm / 2, h_mm / 2]}
 
 
 def _texture_grid(p: CaptureParams, lcd, magnification: float) -> tuple[int, int] | None:
@@ -408,7 +408,6 @@ class RenderScene:
         self.texture_key = "display.emitter.radiance.data"
         if self.has_display and self.texture_key not in self.params:
             raise ParameterError(f"scene file {str(path)!r}: the display must carry a bitmap radiance texture")
-        self._eta = None
         self.load_time_s = time.perf_counter() - t0
 
     # -- placeholders ----------------------------------------------------------------------------
@@ -467,7 +466,6 @@ class RenderScene:
         else:
             self.params["lens.bsdf.eta"] = float(eta)
             self.params.update()
-        self._eta = float(eta)
 
     @property
     def per_sample_dispersion(self) -> bool:
@@ -482,7 +480,6 @@ class RenderScene:
             raise ParameterError(f"integrator {self.plan.params.integrator!r} has one IOR per render: use "
                                  f"set_eta per batch (the session does)")
         self.integrator.set_eta_table(table)
-        self._eta = float(np.asarray(table)[len(table) // 2])
 
     def set_display(self, radiance_hw: np.ndarray) -> None:
         """Upload one band's display radiance ``(H, W)`` (W·sr⁻¹·m⁻²·nm⁻¹, row 0 = top of the image).

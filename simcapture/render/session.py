@@ -222,8 +222,8 @@ class CaptureSession:
         for (lo, hi), lam in zip(self.bands.edges_nm, self.bands.center_nm):
             lam_u = band_inverse_cdf(white, float(lo), float(hi), n=_ETA_TABLE_SIZE)
             self.lambda_tables.append(lam_u)
-            self.eta.append(self._relative_ior(lens, lam))
-            self.eta_tables.append(np.asarray(self._relative_ior(lens, lam_u), dtype=np.float64))
+            self.eta.append(lens.relative_index(float(lam)))
+            self.eta_tables.append(np.asarray(lens.relative_index(lam_u), dtype=np.float64))
         # the GT's radiometric scale: the capture's flat-field level at the film centre (see
         # RenderScene.flat_field_ratio), with the lens IOR of the band that holds the focus wavelength;
         # measured once per session with fixed seeds
@@ -235,15 +235,6 @@ class CaptureSession:
         self.gt_scale["time_s"] = time.perf_counter() - t1
         self._fast = None
         self.load_time_s = time.perf_counter() - t0
-
-    @staticmethod
-    def _relative_ior(lens, lam_nm):
-        """Lens IOR relative to the medium before it at ``lam_nm`` (1 for an ideal lens or pinhole)."""
-        if lens.kind != "refractive":
-            return np.ones_like(np.asarray(lam_nm, dtype=np.float64)) if np.ndim(lam_nm) else 1.0
-        s0 = lens.surfaces[0]
-        n = s0.material_after.n(lam_nm) / s0.material_before.n(lam_nm)
-        return n if np.ndim(lam_nm) else float(n)
 
     def set_band_ior(self, b: int, *, batch: int, batches: int, seed: int) -> float:
         """The lens IOR of band ``b`` for the next render; returns the IOR recorded for it.
@@ -468,8 +459,8 @@ class CaptureSession:
     def _bands_trace(self, disp: "_Display | None", p: CaptureParams, bar, K: int):
         """Band film irradiance ``E (B, H, W)`` traced by Mitsuba in ``K`` independent batches per band.
 
-        Returns ``E``, the per-band records and the RMS relative Monte-Carlo error of the band-width-weighted
-        irradiance (nan for ``K = 1``).
+        Returns ``E``, the per-band records, the RMS relative Monte-Carlo error of the band-width-weighted
+        irradiance (nan for ``K = 1``) and the measured bias entries (``band_discretisation`` in band mode).
         """
         import drjit as dr
 

@@ -143,3 +143,15 @@ def test_every_preset_roundtrips_through_json():
         for a, b in zip(lens.surfaces, again.surfaces):
             r = np.linspace(0, a.semi_aperture_mm, 101)
             np.testing.assert_array_equal(a.geometry.eval(r)[0], b.geometry.eval(r)[0])
+
+
+def test_relative_index_is_the_mesh_eta():
+    """PMMA against the model's air (n = 1) at Sultanova's published lines: scalar in, float out; array in,
+    array out; 1 for an ideal lens (no material)."""
+    lens = get_lens("peng2019_3mm_folded")
+    for lam, n in SULTANOVA_PMMA_N.items():
+        eta = lens.relative_index(lam)
+        assert isinstance(eta, float) and eta == pytest.approx(n, abs=1e-4)
+    arr = lens.relative_index(np.array([450.0, 650.0]))
+    assert arr.shape == (2,) and arr[0] > arr[1]  # normal dispersion
+    assert get_lens("ideal").relative_index(550.0) == 1.0

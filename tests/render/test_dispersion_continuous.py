@@ -45,7 +45,7 @@ def point_psfs():
         cont = np.array([sess.scene.render_pixels("camera", px, SPP, 11 + k) for k in range(K)])
         lam_u = band_inverse_cdf(white_tab, float(lo), float(hi), n=4096)
         lam_q = lo + np.minimum(np.floor(lam_u - lo), hi - lo - 1) + 0.5        # the 1 nm sub-band centre
-        sess.scene.set_eta_table(sess._relative_ior(sess.plan.lens, lam_q))
+        sess.scene.set_eta_table(sess.plan.lens.relative_index(lam_q))
         ref = np.array([sess.scene.render_pixels("camera", px, SPP, 11 + k) for k in range(K)])
         sess.scene.set_eta(sess.eta[b])
         band = np.array([sess.scene.render_pixels("camera", px, SPP, 11 + k) for k in range(K)])
