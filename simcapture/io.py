@@ -33,6 +33,9 @@ __all__ = [
     "write_text",
     "write_json",
     "read_json",
+    "sha256_file",
+    "sha256_json",
+    "source_hash",
 ]
 
 PARTIAL_SUFFIX = ".partial"
@@ -226,6 +229,25 @@ def read_json(path: str | os.PathLike):
         raise FileNotFoundError(f"JSON file {str(path)!r} does not exist") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"JSON file {str(path)!r} is not valid JSON: {exc}") from None
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes, read in 1 MiB chunks (a large capture is never held whole)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_json(doc, *, default=None) -> str:
+    """SHA-256 (hex) of ``doc`` as canonical JSON (sorted keys): the key of every disk cache and config digest.
+    ``default``: how values JSON cannot encode are written (``None``: they are an error)."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=default).encode()).hexdigest()
 
 
 def source_hash(files) -> str:

@@ -1,6 +1,8 @@
 """Atomic output: a failure while writing never leaves a partial file under the final name."""
 
+import hashlib
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -85,3 +87,22 @@ def test_written_files_get_umask_permissions_not_mkstemp_0600(tmp_path):
     finally:
         os.umask(old)
     assert (os.stat(tmp_path / "p.json").st_mode & 0o777) == 0o644
+
+
+def test_sha256_file_streams_in_chunks_and_matches_the_standard_digest(tmp_path):
+    # FIPS 180-2 example: SHA-256("abc"); a 2.5 MiB file spans three 1 MiB chunks
+    p = tmp_path / "abc.bin"
+    p.write_bytes(b"abc")
+    assert io.sha256_file(p) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    big = tmp_path / "big.bin"
+    data = np.arange(2_621_440 // 8, dtype=np.int64).tobytes()
+    big.write_bytes(data)
+    assert io.sha256_file(big) == hashlib.sha256(data).hexdigest()
+
+
+def test_sha256_json_is_canonical_and_refuses_unencodable_values_unless_told():
+    assert io.sha256_json({"b": 1, "a": [1.5, "x"]}) == io.sha256_json({"a": [1.5, "x"], "b": 1})
+    assert io.sha256_json({"a": 1}) != io.sha256_json({"a": 2})
+    with pytest.raises(TypeError):
+        io.sha256_json({"a": object()})
+    assert io.sha256_json({"p": Path("x")}, default=str) == io.sha256_json({"p": "x"})

@@ -54,12 +54,12 @@ OUT must use the same content, or it is refused (see :func:`content_dict`). How 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
+
+from simcapture.io import sha256_json
 
 __all__ = [
     "RENDER_METHODS",
@@ -296,4 +296,4 @@ def content_dict(cfg: DatasetConfig) -> dict:
 
 def content_sha256(cfg: DatasetConfig) -> str:
     """sha256 of :func:`content_dict` in canonical JSON: equal for configs that make the same dataset."""
-    return hashlib.sha256(json.dumps(content_dict(cfg), sort_keys=True).encode()).hexdigest()
+    return sha256_json(content_dict(cfg))

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import collections
-import hashlib
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -44,14 +43,6 @@ class VerifyReport:
         return "\n".join([head] + [f"  BAD  {p}" for p in self.problems] + [f"  note {n}" for n in self.notes])
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _require_dataset(out: Path) -> None:
     if not (out / MANIFEST_NAME).exists() and not (out / "job.json").exists():
         raise FileNotFoundError(f"{str(out)!r} is not a dataset folder (no {MANIFEST_NAME} or job.json)")
@@ -82,7 +73,7 @@ def verify(out: str | Path) -> VerifyReport:
             if size != f["bytes"]:
                 rep.problems.append(f"{rel}: {size} bytes, the manifest says {f['bytes']}")
                 continue
-            sha = _sha256(path)
+            sha = io.sha256_file(path)
             if sha != f["sha256"]:
                 rep.problems.append(f"{rel}: sha256 {sha} does not match the manifest's {f['sha256']}")
     from .psf_export import PSF_TMP_PREFIX, verify_psf
@@ -171,7 +162,7 @@ def reproduce(out: str | Path, sample_id: str, dest: str | Path | None = None) -
             max_rel[name] = max(float(np.abs(a[c] - b[c]).max() / max(float(np.abs(a[c]).max()), 1e-30))
                                 for c in a if c in b and a[c].shape == b[c].shape)
     scene = Path(rec["params"]["scene"])
-    scene_sha = hashlib.sha256(scene.read_bytes()).hexdigest() if scene.is_file() else None
+    scene_sha = io.sha256_file(scene) if scene.is_file() else None
     result = {"sample_id": sample_id, "dest": str(final), "identical": all(v == "same" for v in cmp.values()),
               "files": cmp, "max_rel_difference": max_rel, "crop_px_matches": res["crop_px"] == rec["params"]["crop"].get("px"),
               # a scene file edited since the record was made explains a difference

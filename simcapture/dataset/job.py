@@ -125,7 +125,7 @@ def _utc_now() -> str:
 
 def _sha256_file(path: Path) -> str | None:
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
+        return io.sha256_file(path)
     except OSError:
         return None
 

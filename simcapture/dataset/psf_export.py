@@ -27,7 +27,6 @@ not depend on the executor or the worker count.
 from __future__ import annotations
 
 import datetime
-import hashlib
 import json
 import os
 import shutil
@@ -139,7 +138,7 @@ def build_psf_map(scene: str, defines: dict, settings: PSFExportSettings = PSFEx
 
 
 def _inputs_sha256(conf: dict, settings: PSFExportSettings) -> str:
-    return hashlib.sha256(json.dumps([conf, asdict(settings)], sort_keys=True).encode()).hexdigest()
+    return io.sha256_json([conf, asdict(settings)])
 
 
 def _reusable(folder: Path, inputs_sha: str) -> bool:
@@ -249,7 +248,7 @@ def verify_psf(out: Path) -> tuple[int, list[str]]:
             if path.stat().st_size != f["bytes"]:
                 problems.append(f"{rel / name}: {path.stat().st_size} bytes, the PSF record says {f['bytes']}")
                 continue
-            sha = hashlib.sha256(path.read_bytes()).hexdigest()
+            sha = io.sha256_file(path)
             if sha != f["sha256"]:
                 problems.append(f"{rel / name}: sha256 {sha} does not match the PSF record's {f['sha256']}")
     return checked, problems

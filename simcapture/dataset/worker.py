@@ -145,11 +145,7 @@ def file_digests(folder: Path) -> dict[str, dict]:
     out = {}
     for p in sorted(folder.iterdir()):
         if p.is_file():
-            h = hashlib.sha256()
-            with open(p, "rb") as fh:
-                for chunk in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(chunk)
-            out[p.name] = {"bytes": p.stat().st_size, "sha256": h.hexdigest()}
+            out[p.name] = {"bytes": p.stat().st_size, "sha256": io.sha256_file(p)}
     return out
 
 

@@ -200,9 +200,9 @@ def _fallback_radii(theta_rad: np.ndarray, r_peak: np.ndarray, distinct: np.ndar
 
 def _key(lens: Lens, args: dict) -> str:
     # repr, not to_dict(): a preset's to_dict() is its prescription, which with_stop / lens_with_orders keep
-    blob = json.dumps({"lens": repr(lens), "args": args, "version": ESTIMATOR_VERSION}, sort_keys=True,
-                      default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:24]
+    from simcapture.io import sha256_json
+
+    return sha256_json({"lens": repr(lens), "args": args, "version": ESTIMATOR_VERSION}, default=str)[:24]
 
 
 def image_point_mapping(lens: Lens, sensor_z_mm: float, object_distance_mm: float, wavelength_nm: float,

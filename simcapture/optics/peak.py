@@ -77,15 +77,12 @@ FOCUS_CODE_FILES = ("optics/peak.py", "optics/focus.py", "optics/paraxial.py", "
 def _focus_disk_path(lens: Lens, args: dict):
     """Disk-cache file of a :func:`scale_focus` result: ``<cache_dir()>/focus/<key>.json``, the key a SHA-256 of
     the lens prescription, every argument and the source of the focus and tracing code (a change invalidates)."""
-    import hashlib
-
-    from simcapture.io import source_hash
+    from simcapture.io import sha256_json, source_hash
 
     from .image_point import cache_dir
 
-    blob = json.dumps({"lens": repr(lens), "args": args, "code": source_hash(FOCUS_CODE_FILES)},
-                      sort_keys=True, default=str)
-    return cache_dir() / "focus" / f"{hashlib.sha256(blob.encode()).hexdigest()[:24]}.json"
+    key = sha256_json({"lens": repr(lens), "args": args, "code": source_hash(FOCUS_CODE_FILES)}, default=str)
+    return cache_dir() / "focus" / f"{key[:24]}.json"
 
 
 def _focus_from_dict(d: dict) -> FocusResult:

@@ -22,7 +22,6 @@ Where: ``-D psf_cache=DIR`` (``auto``: ``$SIMCAPTURE_PSF_CACHE`` or ``~/.cache/s
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import io as _io
 import json
 import os
@@ -30,6 +29,8 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
+from simcapture.io import sha256_json
 
 __all__ = ["CODE_FILES", "OPERATOR_CODE_FILES", "default_cache_dir", "resolve_cache_dir", "map_key", "psf_map_key",
            "load_map", "save_map", "cached_psf_map", "operator_key", "save_operators", "load_operators"]
@@ -95,7 +96,7 @@ def map_key(lens, tracer_desc, **kwargs) -> str:
     """SHA-256 key of a PSF map: lens, tracer description, :func:`compute_psf_map` arguments, code."""
     doc = {"lens": repr(lens), "tracer": _canon(tracer_desc), "args": _canon(kwargs), "code": _code_hash(),
            "format": 1}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+    return sha256_json(doc)
 
 
 def psf_map_key(lens, tracer_desc, **kwargs) -> str:
@@ -170,7 +171,7 @@ def operator_key(map_key_: str, **kwargs) -> str:
     """
     doc = {"map": map_key_, "args": _canon(kwargs), "code": _code_hash(CODE_FILES + OPERATOR_CODE_FILES),
            "format": 2}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+    return sha256_json(doc)
 
 
 def _flatten_operator(op, prefix: str, arrays: dict) -> dict:
