@@ -70,9 +70,10 @@ def _sample_plane(lens: Lens) -> tuple[float, float, bool]:
     return s0.z_vertex_mm, 1.05 * max(rs, rmax), False
 
 
-def random_pupil_disk(n: int, seed: int) -> np.ndarray:
-    """(n, 2) independent area-uniform points on the unit disk (seeded). Unlike the sunflower spiral,
-    histograms of their images carry no moire pattern: the PSF-peak estimator uses these."""
+def random_pupil_disk(n: int, seed) -> np.ndarray:
+    """(n, 2) independent area-uniform points on the unit disk (``seed``: an int, or a ``numpy.random.Generator``
+    whose stream continues). Unlike the sunflower spiral, histograms of their images carry no moire pattern: the
+    PSF-peak estimator uses these."""
     rng = np.random.default_rng(seed)
     r = np.sqrt(rng.random(n))
     a = 2.0 * np.pi * rng.random(n)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .focus import random_pupil_disk
 from .lens import DESIGN_WAVELENGTH_NM, Lens, build_lens, flip_prescription
 from .trace import trace_rays
 
@@ -89,7 +90,7 @@ def film_irradiance_per_radiance(lens: Lens, sensor_z_mm: float, film_xy_mm, *, 
     rev = reversed_lens(lens)
     rng = np.random.default_rng(seed)
     R = disc_scale * float(lens.surfaces[-1].semi_aperture_mm)
-    pts = _disc_points(rng, n, R)
+    pts = random_pupil_disk(n, rng) * R
     film = np.tile(np.asarray(film_xy_mm, dtype=np.float64).reshape(1, 2), (n, 1))
     res, d = trace_from_film(rev, lens, film, pts, sensor_z_mm, wavelength_nm)
     dist2 = np.sum((pts - film) ** 2, axis=1) + (sensor_z_mm - lens.last_vertex_z_mm) ** 2
@@ -131,12 +132,6 @@ def exit_pupil_bounds(lens: Lens, sensor_z_mm: float, film_radius_mm: float, *, 
     return ExitPupilBounds(edges, boxes, R, float(sensor_z_mm))
 
 
-def _disc_points(rng, n, radius):
-    rho = radius * np.sqrt(rng.random(n))
-    a = 2 * np.pi * rng.random(n)
-    return np.column_stack([rho * np.cos(a), rho * np.sin(a)])
-
-
 def sampling_efficiency(lens: Lens, bounds: ExitPupilBounds, film_r_mm, *, n: int = 20_000, seed: int = 0,
                         disc_scale: float = 1.5, wavelength_nm: float = DESIGN_WAVELENGTH_NM) -> list[dict]:
     """Per film radius: the fraction of camera samples that leave the lens and the rear-plane area whose
@@ -151,8 +146,8 @@ def sampling_efficiency(lens: Lens, bounds: ExitPupilBounds, film_r_mm, *, n: in
         film = np.column_stack([np.full(n, r), np.zeros(n)])
         x0, x1, y0, y1 = bounds.box_for(np.array([r]))[0]
         box_area = max(x1 - x0, 0.0) * max(y1 - y0, 0.0)
-        samplings = {"disc": (_disc_points(rng, n, R), np.pi * R * R),
-                     "disc_wide": (_disc_points(rng, n, disc_scale * R), np.pi * (disc_scale * R) ** 2),
+        samplings = {"disc": (random_pupil_disk(n, rng) * R, np.pi * R * R),
+                     "disc_wide": (random_pupil_disk(n, rng) * (disc_scale * R), np.pi * (disc_scale * R) ** 2),
                      "bounds": (np.column_stack([x0 + (x1 - x0) * rng.random(n), y0 + (y1 - y0) * rng.random(n)]),
                                 box_area)}
         row = {"film_r_mm": float(r)}
