@@ -51,7 +51,7 @@ import numpy as np
 
 from .lens import Lens, Surface
 
-__all__ = ["LensMesh", "tessellate", "tessellate_interfaces", "edge_annuli", "surface_rings", "Piece", "stop_annulus",
+__all__ = ["LensMesh", "FlatFace", "flat_end_face", "tessellate", "tessellate_interfaces", "edge_annuli", "surface_rings", "Piece", "stop_annulus",
            "unmeshable_reason", "interface_mesh_reason"]
 
 _BASE_SEGMENTS = 8
@@ -299,6 +299,76 @@ class LensMesh:
         params["faces"] = mi.UInt32(np.ascontiguousarray(self.faces, dtype=np.uint32).ravel())
         params.update()
         return mesh
+
+
+@dataclass(frozen=True)
+class FlatFace:
+    """A flat end face of a lens mesh, as its float32 copy (what Mitsuba traces) has it (:func:`flat_end_face`).
+
+    Every point of the plane ``z = z_mm`` within ``radius_mm`` of the optical axis lies on one of the face's
+    triangles, whose vertex (shading) and geometric normals are all exactly ``(0, 0, outward_z)``; every
+    vertex of the mesh lies on the inner side (``(z - z_mm) * outward_z <= 0``), so a ray that leaves through
+    the face never meets the mesh again. Units mm.
+    """
+
+    z_mm: float
+    outward_z: float
+    radius_mm: float
+    triangles: int
+
+
+def _axis_in_faces(xy: np.ndarray) -> bool:
+    """Whether the point (0, 0) lies in (or on) one of the triangles ``xy`` (F, 3, 2)."""
+    a, b, c = xy[:, 0], xy[:, 1], xy[:, 2]
+
+    def cross(p, q, o):  # z of (p - o) x (q - o) with the point (0, 0) as q
+        return (p[:, 0] - o[:, 0]) * (q[:, 1] - o[:, 1]) - (p[:, 1] - o[:, 1]) * (q[:, 0] - o[:, 0])
+
+    zero = np.zeros_like(a)
+    d1, d2, d3 = cross(b, zero, a), cross(c, zero, b), cross(a, zero, c)
+    return bool(np.any(((d1 >= 0) & (d2 >= 0) & (d3 >= 0)) | ((d1 <= 0) & (d2 <= 0) & (d3 <= 0))))
+
+
+def flat_end_face(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> FlatFace | None:
+    """The flat face at the lowest (else the highest) z of a closed lens mesh, or None (:class:`FlatFace`).
+
+    Works on the float32 copy of the buffers (as handed to Mitsuba): a face triangle has its three vertices
+    exactly at the extreme z and its vertex normals exactly ``(0, 0, -1)`` (lowest z) or ``(0, 0, +1)``
+    (highest z). The covered disc's radius is the distance from the axis to the nearest boundary edge of those
+    triangles (edges of one triangle only, after welding coincident positions): for a disc face meshed with
+    ``M`` rim segments, the inscribed radius ``r cos(pi / M)`` of its polygon. None when no such face covers the
+    axis (a curved or annular end face).
+    """
+    v = np.asarray(vertices, dtype=np.float32)
+    n = np.asarray(normals, dtype=np.float32)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or f.size == 0:
+        return None
+    for z, s in ((v[:, 2].min(), -1.0), (v[:, 2].max(), 1.0)):
+        on = np.all(v[f][:, :, 2] == z, axis=1)
+        nf = n[f]
+        on &= np.all((nf[:, :, 0] == 0) & (nf[:, :, 1] == 0) & (nf[:, :, 2] == s), axis=1)
+        if not on.any():
+            continue
+        tri = v[f[on]].astype(np.float64)
+        gz = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        if np.any(np.sign(gz[:, 2]) != s) or np.any(gz[:, :2] != 0):
+            continue
+        if not _axis_in_faces(tri[:, :, :2]):
+            continue
+        _, weld = np.unique(v[f[on]].reshape(-1, 3), axis=0, return_inverse=True)
+        w = weld.reshape(-1, 3)
+        e = np.sort(np.concatenate([w[:, [0, 1]], w[:, [1, 2]], w[:, [2, 0]]]), axis=1)
+        ends = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])[:, :, :2]
+        _, first, counts = np.unique(e, axis=0, return_index=True, return_counts=True)
+        a, b = ends[first[counts == 1], 0], ends[first[counts == 1], 1]
+        if len(a) == 0:
+            continue
+        ab = b - a
+        t = np.clip(-np.einsum("ij,ij->i", a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+        radius = float(np.min(np.hypot(*(a + t[:, None] * ab).T)))
+        return FlatFace(float(z), s, radius, int(on.sum()))
+    return None
 
 
 class _Builder:

@@ -47,6 +47,8 @@ Mitsuba's ``dielectric`` does. Measured on this scene: ~1.7x faster per sample t
 
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -82,6 +84,8 @@ def _make_class():
             #: per-lane wavelength coordinate u in [0, 1) for the next ``sample`` call (None: sampler)
             self.wavelength_u = None
             self._lens_cache: tuple | None = None
+            #: (z_mm, outward_z, radius_mm, shape_id) of a flat end face traced analytically (set_flat_face)
+            self._flat = None
 
         @staticmethod
         def _check_eta(value: float) -> None:
@@ -172,6 +176,28 @@ def _make_class():
                 return dr.fma(f, b - a, a)
             return float(np.interp(float(x), np.arange(n + 1), self._eta_table_host))
 
+        def set_flat_face(self, face, shape_id: str = "lens") -> None:
+            """Trace a flat end face of the lens shape ``shape_id`` analytically (``None``: the mesh alone).
+
+            ``face``: a :class:`simcapture.optics.mesh.FlatFace` of that shape's mesh (the plane ``z = z_mm``, its
+            outward normal ``(0, 0, outward_z)``, covered within ``radius_mm`` of the axis). A ray inside the
+            glass whose segment to the plane ends within the radius first asks the scene whether anything lies on
+            the segment (``ray_test`` up to just before the plane: occlusion, no closest-hit search). If nothing
+            does, its next hit is the face itself at the plane point, with the face's normal: what the mesh
+            intersection returns there, up to float rounding. Otherwise (a riser, the rim, a re-hit of the
+            folded surface) it is traced through the mesh as before. Nothing is culled; only the search for a
+            hit that is known in closed form is skipped. Under JIT only (the scalar fallback traces the mesh).
+            """
+            if face is None:
+                self._flat = None
+                return
+            r, s = float(face.radius_mm), float(face.outward_z)
+            if not (r > 0 and s in (-1.0, 1.0) and math.isfinite(float(face.z_mm))):
+                raise ValueError(f"lensfollow: flat face needs radius_mm > 0 and outward_z = +-1, got {face}")
+            if self._face_iface is not None:
+                raise ValueError("lensfollow: a flat face needs a solid lens (one eta), not per-face interfaces")
+            self._flat = (float(face.z_mm), s, r, str(shape_id))
+
         def eta_value(self) -> float:
             return self._eta_value
 
@@ -235,8 +261,14 @@ def _make_class():
             # frame (refraction); no uv derivatives
             flags = mi.RayFlags.Minimal | mi.RayFlags.UV | mi.RayFlags.ShadingFrame
 
-            def body(ray, throughput, result, alive, depth):
-                si = scene.ray_intersect(ray, flags, False, alive)
+            flat = self._flat_setup(scene, lens_shapes)
+            rest = flat[-1] if flat is not None else None
+
+            def body(ray, throughput, result, alive, depth, inside, exited):
+                if flat is None:
+                    si, hit_flat = scene.ray_intersect(ray, flags, False, alive), mi.Bool(False)
+                else:
+                    si, hit_flat = self._intersect_flat(scene, ray, flags, alive & inside, alive, flat)
                 hit = alive & si.is_valid()
                 # emission of the first emitter reached (front side only, as the area emitter defines)
                 emitter = si.emitter(scene, hit)
@@ -254,17 +286,77 @@ def _make_class():
                 # refraction about the shading normal, unpolarised Fresnel transmittance
                 wi = si.to_local(-ray.d)
                 F, cos_t, eta_it, eta_ti = mi.fresnel(mi.Frame3f.cos_theta(wi), eta_k)
-                wo_local = mi.refract(wi, cos_t, eta_ti)
+                wo = si.to_world(mi.refract(wi, cos_t, eta_ti))
                 throughput *= dr.select(on_lens, 1.0 - F, 1.0)
                 alive = on_lens & (F < 1.0)       # total internal reflection ends the path
-                return si.spawn_ray(si.to_world(wo_local)), throughput, result, alive, depth + 1
+                # a closed shell: each refraction crosses it (inside the glass after an odd count)
+                inside = inside ^ on_lens
+                if rest is not None:
+                    # out through the flat face, heading away from it: the lens cannot be met again, so the
+                    # path's last segment is traced after the loop in the scene without the lens
+                    out = alive & hit_flat & (wo.z * flat[1] > 0)
+                    exited |= out
+                    alive &= ~out
+                return si.spawn_ray(wo), throughput, result, alive, depth + 1, inside, exited
 
             # a symbolic loop: a SIMD packet stops as soon as all its paths have ended (most end after 3 of the
             # max_interfaces + 1 intersections an unrolled loop would trace for every lane)
-            state = (mi.Ray3f(ray), mi.Spectrum(1.0), mi.Spectrum(0.0), mi.Bool(active), mi.UInt32(0))
-            state = dr.while_loop(state, lambda ray, tp, res, alive, depth: alive & (depth < n_max), body,
-                                  labels=("ray", "throughput", "result", "alive", "depth"), label="lensfollow")
-            return state[2], mi.Bool(True), []
+            state = (mi.Ray3f(ray), mi.Spectrum(1.0), mi.Spectrum(0.0), mi.Bool(active), mi.UInt32(0), mi.Bool(False),
+                     mi.Bool(False))
+            ray, throughput, result, _, depth, _, exited = dr.while_loop(
+                state, lambda ray, tp, res, alive, depth, inside, exited: alive & (depth < n_max), body,
+                labels=("ray", "throughput", "result", "alive", "depth", "inside", "exited"), label="lensfollow")
+            if rest is not None:
+                # the segment after the flat face (the loop would have traced it next, within max_interfaces)
+                last = exited & (depth < n_max)
+                si = rest.ray_intersect(ray, flags, False, last)
+                emitter = si.emitter(rest, last & si.is_valid())
+                hit_em = last & si.is_valid() & (emitter != None)  # noqa: E711
+                result += dr.select(hit_em, throughput * emitter.eval(si, hit_em), 0.0)
+            return result, mi.Bool(True), []
+
+        def _flat_setup(self, scene, lens_shapes):
+            """The flat face's constants for :meth:`_intersect_flat`, or None (no face set, or per-face etas)."""
+            if self._flat is None or self._face_iface is not None:
+                return None
+            z, s, r, sid = self._flat
+            shape = [sh for sh in lens_shapes if sh.id() == sid]
+            if not shape:
+                raise ValueError(f"lensfollow: the flat face's shape {sid!r} is not a lens shape of the scene")
+            # the last segment in a scene without the lens: only when no other lens shape could be met there
+            rest = self._rest_scene(scene, shape[0]) if len(lens_shapes) == 1 and getattr(self, '_ab_rest', True) else None
+            return z, s, r, mi.ShapePtr(shape[0]), rest
+
+        def _rest_scene(self, scene, lens_shape):
+            """A scene of the same shape objects as ``scene`` without ``lens_shape`` (built once per scene)."""
+            key = (id(scene), id(lens_shape))
+            if getattr(self, "_rest_cache", None) is None or self._rest_cache[0] != key:
+                rest = {f"s{i}": sh for i, sh in enumerate(scene.shapes()) if sh != lens_shape}
+                self._rest_cache = (key, mi.load_dict({"type": "scene", **rest}) if rest else None)
+            return self._rest_cache[1]
+
+        @staticmethod
+        def _intersect_flat(scene, ray, flags, inside, active, flat):
+            """``scene.ray_intersect`` for lanes ``active``, with the lanes ``inside`` the glass that reach the flat
+            face unobstructed given its hit in closed form (see :meth:`set_flat_face`)."""
+            z, s, r, shape, rest = flat
+            t_pl = (z - ray.o.z) / ray.d.z
+            p = ray(t_pl)
+            # strictly inside the covered disc, ahead of the ray (a ray parallel to the plane gets t = +-inf)
+            cand = inside & (t_pl > 0) & (t_pl < dr.largest(mi.Float)) & (dr.fma(p.x, p.x, p.y * p.y) < r * r * (1 - 1e-5))
+            # the segment up to just before the plane (1e-5 (1 + |o|) mm: 1/100 of Mitsuba's own spawn offset, 100x
+            # a float32 rounding of the plane hit) must be free; the face's own triangles lie beyond its end
+            seg = mi.Ray3f(ray.o, ray.d, t_pl - 1e-5 * (1.0 + dr.max(dr.abs(ray.o))), ray.time, ray.wavelengths)
+            hit_flat = cand & ~scene.ray_test(seg, cand)
+            si = scene.ray_intersect(ray, flags, False, active & ~hit_flat)
+            n = mi.Normal3f(0.0, 0.0, s)
+            si.t = dr.select(hit_flat, t_pl, si.t)
+            si.p = dr.select(hit_flat, mi.Point3f(p.x, p.y, z), si.p)
+            si.n = dr.select(hit_flat, n, si.n)
+            si.sh_frame = dr.select(hit_flat, mi.Frame3f(n), si.sh_frame)
+            si.shape = dr.select(hit_flat, shape, si.shape)
+            si.wi = dr.select(hit_flat, si.sh_frame.to_local(-ray.d), si.wi)
+            return si, hit_flat
 
         def _sample_scalar(self, scene, eta, u, lens_shapes, ray, alive):
             """The scalar fallback of :meth:`sample`: one ray, Python objects and bools (``eta``: the one index, or

@@ -514,7 +514,8 @@ class RenderScene:
             if "lens" not in shape_ids or "stop" not in shape_ids:
                 raise ParameterError(f"scene file {str(path)!r} needs placeholder shapes 'lens' and 'stop' for "
                                      f"lens {p.lens!r}")
-            from simcapture.optics.mesh import edge_annuli, stop_annulus, tessellate, tessellate_interfaces
+            from simcapture.optics.mesh import (edge_annuli, flat_end_face, stop_annulus, tessellate,
+                                                tessellate_interfaces)
 
             V, F, N = stop_annulus(plan.lens.stop.z_mm, 0.5 * plan.lens.stop.diameter_mm)
             if plan.mesh_kind == "interfaces":
@@ -530,11 +531,19 @@ class RenderScene:
                 self.sensors["camera"].set_pupil_bounds(ep["z_mm"], ep["r_max_mm"], ep["boxes_mm"])
             else:
                 mesh = tessellate(plan.lens, sag_tolerance_mm=sag_tolerance_mm)
+            flat = None
+            if plan.mesh_kind != "interfaces" and hasattr(self.integrator, "set_flat_face"):
+                # the folded plate's plane front: its hit in closed form when nothing lies before it
+                flat = flat_end_face(mesh.vertices, mesh.faces, mesh.normals)
+                self.integrator.set_flat_face(flat, "lens")
             self._set_mesh("lens", mesh.vertices, mesh.faces, mesh.normals)
             self.mesh_info = {"triangles": int(mesh.n_triangles), "max_sag_error_mm": float(mesh.max_sag_error_mm),
                               "sag_tolerance_mm": float(mesh.sag_tolerance_mm),
                               "build_time_s": float(mesh.build_time_s), "kind": plan.mesh_kind,
-                              "max_interfaces": int(getattr(self.integrator, "max_interfaces", 0))}
+                              "max_interfaces": int(getattr(self.integrator, "max_interfaces", 0)),
+                              "flat_face": None if flat is None else {"z_mm": flat.z_mm, "outward_z": flat.outward_z,
+                                                                      "radius_mm": flat.radius_mm,
+                                                                      "triangles": flat.triangles}}
             self._set_mesh("stop", V, F, N)
         self.params.update()
         self._set_gt_distortion()
