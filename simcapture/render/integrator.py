@@ -342,12 +342,16 @@ def _make_class():
             z, s, r, shape, rest = flat
             t_pl = (z - ray.o.z) / ray.d.z
             p = ray(t_pl)
-            # strictly inside the covered disc, ahead of the ray (a ray parallel to the plane gets t = +-inf)
-            cand = inside & (t_pl > 0) & (t_pl < dr.largest(mi.Float)) & (dr.fma(p.x, p.x, p.y * p.y) < r * r * (1 - 1e-5))
+            # strictly inside the covered disc, ahead of the ray (a ray parallel to the plane gets t = +-inf), from
+            # inside the glass or from the plane's outer side (where no part of the lens lies); a ray in the air on
+            # the inner side would only find the lens' other faces in the way
+            cand = (inside | (active & ((ray.o.z - z) * s > 0))) & (t_pl > 0) & (t_pl < dr.largest(mi.Float)) \
+                & (dr.fma(p.x, p.x, p.y * p.y) < r * r * (1 - 1e-5))
             # the segment up to just before the plane (1e-5 (1 + |o|) mm: 1/100 of Mitsuba's own spawn offset, 100x
             # a float32 rounding of the plane hit) must be free; the face's own triangles lie beyond its end
-            seg = mi.Ray3f(ray.o, ray.d, t_pl - 1e-5 * (1.0 + dr.max(dr.abs(ray.o))), ray.time, ray.wavelengths)
-            hit_flat = cand & ~scene.ray_test(seg, cand)
+            t_end = t_pl - 1e-5 * (1.0 + dr.max(dr.abs(ray.o)))
+            # (one bounded closest-hit call instead of the test and the masked intersection measured the same)
+            hit_flat = cand & ~scene.ray_test(mi.Ray3f(ray.o, ray.d, t_end, ray.time, ray.wavelengths), cand)
             si = scene.ray_intersect(ray, flags, False, active & ~hit_flat)
             n = mi.Normal3f(0.0, 0.0, s)
             si.t = dr.select(hit_flat, t_pl, si.t)
