@@ -22,6 +22,9 @@ Run: ``python benchmarks/render.py [--quick]`` (writes ``benchmarks/results/rend
    one's in one process and one loaded scene (only the lens buffers swap), 600x400 x 16 spp renders in
    alternation with the same seeds: triangles, measured sag error, pairwise samples/s ratios (wall and process
    CPU time: on a shared machine the CPU-time ratio is the steadier), and the change of the image mean.
+8. **Flat face A/B** (``--parts flat``): ``lensfollow`` with the plate's plane front in closed form (the default)
+   against the mesh alone, in one process and one loaded scene, 600x400 x 16 spp renders in alternation with the
+   same seeds and a random display texture: pairwise samples/s ratios (wall, CPU) and how far the images differ.
 """
 
 from __future__ import annotations
@@ -59,13 +62,16 @@ print(json.dumps({"resolution": res, "spp": spp, "time_s": dt, "samples": int(im
 
 
 _THROUGHPUT_CHILD = r"""
-import json, sys, time
+import json, os, resource, sys, time
 import drjit as dr
 from simcapture.render.session import CaptureSession
 t = time.perf_counter()
 sess = CaptureSession("scenes/lcd.xml", {"bands": sys.argv[1]})
 load = time.perf_counter() - t
+ru = resource.getrusage(resource.RUSAGE_SELF)
 rec = sess.capture(None, sys.argv[2], seed=0)
+ru2 = resource.getrusage(resource.RUSAGE_SELF)
+cpu_s = (ru2.ru_utime + ru2.ru_stime) - (ru.ru_utime + ru.ru_stime)
 pb = rec["bands"]["per_band"]
 p = sess.params
 n_cam = p.resolution[0] * p.resolution[1] * p.spp
@@ -73,6 +79,7 @@ print(json.dumps({"resolution": list(p.resolution), "spp": p.spp, "gt_spp": p.gt
                   "threads": dr.thread_count(), "session_load_s": load, "times_s": rec["times_s"],
                   "per_band": [{k: b[k] for k in ("center_nm", "time_s", "camera_samples_per_s", "jit")} for b in pb],
                   "samples_per_s_incl_gt": n_cam * len(pb) / (rec["times_s"]["render"]),
+                  "capture_cpu_s": cpu_s, "cpu_samples_per_s_incl_gt": n_cam * len(pb) / cpu_s * os.cpu_count(),
                   "mc_rel_error": rec["mc_rel_error"], "triangles": rec["lens_mesh"].get("triangles")}))
 """
 
@@ -101,7 +108,10 @@ def throughput(bands="400:490:3", baseline_src=None, rounds=1):
         per = np.array([[b["camera_samples_per_s"] for b in x["per_band"]] for x in rs])
         return {"per_band_median_samples_per_s": np.median(per, axis=0).tolist(),
                 "median_samples_per_s": float(np.median(per)),
-                "samples_per_s_incl_gt": float(np.median([x["samples_per_s_incl_gt"] for x in rs]))}
+                "samples_per_s_incl_gt": float(np.median([x["samples_per_s_incl_gt"] for x in rs])),
+                # the capture's process CPU time x cores (whole capture incl. GT and the sensor/ISP stages): the
+                # steadier figure when other jobs share the machine
+                "cpu_samples_per_s_incl_gt": float(np.median([x["cpu_samples_per_s_incl_gt"] for x in rs]))}
 
     out = {"bands": bands, "rounds": rounds, "runs": runs, **{f"{k}_summary": summary(v) for k, v in runs.items()}}
     if baseline_src:
@@ -109,51 +119,98 @@ def throughput(bands="400:490:3", baseline_src=None, rounds=1):
         out["baseline_src"] = str(srcs["baseline"])
         out["ratio_current_over_baseline"] = c["median_samples_per_s"] / b["median_samples_per_s"]
         out["ratio_incl_gt"] = c["samples_per_s_incl_gt"] / b["samples_per_s_incl_gt"]
+        out["ratio_cpu_incl_gt"] = c["cpu_samples_per_s_incl_gt"] / b["cpu_samples_per_s_incl_gt"]
     return out
+
+
+def _default_scene(res, display=None):
+    """The default scene's RenderScene at ``res`` with a display (uniform 1e-3, or ``display``) and eta 1.49."""
+    from simcapture.render.params import resolve_params
+    from simcapture.render.scene import RenderScene, plan_scene
+
+    plan = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res}))
+    rs = RenderScene(plan)
+    tex_w, tex_h = plan.display["texture_px"]
+    rs.set_display(np.full((tex_h, tex_w), 1e-3, np.float32) if display is None else display(tex_h, tex_w))
+    rs.set_eta(1.49)
+    return rs
+
+
+def _alternate(rs, setups, pairs, spp):
+    """Renders of ``rs``'s camera under each of ``setups`` (name -> function that configures ``rs``; ``"baseline"``
+    first, then ``"current"``) in alternation with the same seeds, ``pairs`` rounds: camera samples/s of each (wall
+    and process CPU time), the pairwise current/baseline ratios and the images' relative change of the mean."""
+    runs = {k: [] for k in setups}
+    imgs = {k: [] for k in setups}
+    for r in range(pairs):
+        for name, setup in setups.items():
+            setup()
+            rs.render_pixels("camera", None, 1, 0)      # BVH rebuild / kernel compile outside the timing
+            c, t = time.process_time(), time.perf_counter()
+            img = rs.render_pixels("camera", None, spp, 1 + r)
+            dt, dc = time.perf_counter() - t, time.process_time() - c
+            n = img.size * spp
+            runs[name].append({"wall_samples_per_s": n / dt, "cpu_samples_per_s": n / dc * os.cpu_count()})
+            imgs[name].append(img)
+    ratio = {k: [c[k] / b[k] for b, c in zip(runs["baseline"], runs["current"])]
+             for k in ("wall_samples_per_s", "cpu_samples_per_s")}
+    means = {k: float(np.mean([i.mean() for i in v])) for k, v in imgs.items()}
+    return {"resolution": "x".join(str(v) for v in rs.film_shape("camera")[::-1]), "spp": spp, "pairs": pairs,
+            "runs": runs, "ratio_wall_median": float(np.median(ratio["wall_samples_per_s"])),
+            "ratio_cpu_median": float(np.median(ratio["cpu_samples_per_s"])), "ratios": ratio,
+            "image_mean_rel_change": means["current"] / means["baseline"] - 1}, imgs
 
 
 def mesh_ab(baseline_src, pairs=6, res="600x400", spp=16):
     """The lens mesh of ``baseline_src``'s ``simcapture/optics/mesh.py`` against this checkout's, in one process and
-    one loaded scene (only the lens buffers change), renders in alternation with the same seeds: camera samples/s
-    of each (wall and process CPU time), the pairwise ratios and the relative change of the image mean."""
+    one loaded scene (only the lens buffers change), renders in alternation with the same seeds (:func:`_alternate`);
+    each mesh gets its own flat end face (``lensfollow``'s closed-form front, if the mesh has one)."""
     import importlib.util
 
-    from simcapture.optics.mesh import tessellate
-    from simcapture.render.params import resolve_params
-    from simcapture.render.scene import RenderScene, plan_scene
+    from simcapture.optics.mesh import flat_end_face, tessellate
 
     spec = importlib.util.spec_from_file_location("_baseline_mesh", Path(baseline_src) / "simcapture/optics/mesh.py")
     base = importlib.util.module_from_spec(spec)
     base.__package__ = "simcapture.optics"
     sys.modules["_baseline_mesh"] = base
     spec.loader.exec_module(base)
-    plan = plan_scene(resolve_params("scenes/lcd.xml", {"resolution": res}))
-    rs = RenderScene(plan)
-    tex_w, tex_h = plan.display["texture_px"]
-    rs.set_display(np.full((tex_h, tex_w), 1e-3, np.float32))
-    rs.set_eta(1.49)
-    meshes = {"baseline": base.tessellate(plan.lens, 1e-4), "current": tessellate(plan.lens, 1e-4)}
-    runs = {k: [] for k in meshes}
-    means = {k: [] for k in meshes}
-    for r in range(pairs):
-        for name, m in meshes.items():
+    rs = _default_scene(res)
+    meshes = {"baseline": base.tessellate(rs.plan.lens, 1e-4), "current": tessellate(rs.plan.lens, 1e-4)}
+
+    def setup(m):
+        def f():
             rs._set_mesh("lens", m.vertices, m.faces, m.normals)
             rs.params.update()
-            rs.render_pixels("camera", None, 1, 0)      # BVH rebuild outside the timing
-            c, t = time.process_time(), time.perf_counter()
-            img = rs.render_pixels("camera", None, spp, 1 + r)
-            dt, dc = time.perf_counter() - t, time.process_time() - c
-            n = img.size * spp
-            runs[name].append({"wall_samples_per_s": n / dt, "cpu_samples_per_s": n / dc * os.cpu_count()})
-            means[name].append(float(img.mean()))
-    ratio = {k: [c[k] / b[k] for b, c in zip(runs["baseline"], runs["current"])]
-             for k in ("wall_samples_per_s", "cpu_samples_per_s")}
-    return {"resolution": res, "spp": spp, "pairs": pairs, "runs": runs,
-            "triangles": {k: m.n_triangles for k, m in meshes.items()},
-            "max_sag_error_mm": {k: m.max_sag_error_mm for k, m in meshes.items()},
-            "ratio_wall_median": float(np.median(ratio["wall_samples_per_s"])),
-            "ratio_cpu_median": float(np.median(ratio["cpu_samples_per_s"])), "ratios": ratio,
-            "image_mean_rel_change": float(np.mean(means["current"]) / np.mean(means["baseline"]) - 1)}
+            if hasattr(rs.integrator, "set_flat_face"):
+                rs.integrator.set_flat_face(flat_end_face(m.vertices, m.faces, m.normals), "lens")
+        return f
+
+    out, _ = _alternate(rs, {k: setup(m) for k, m in meshes.items()}, pairs, spp)
+    return {**out, "triangles": {k: m.n_triangles for k, m in meshes.items()},
+            "max_sag_error_mm": {k: m.max_sag_error_mm for k, m in meshes.items()}}
+
+
+def flat_ab(pairs=6, res="600x400", spp=16):
+    """``lensfollow`` with the lens' flat end face in closed form (current) against the mesh alone (baseline), in one
+    process and one loaded scene, renders in alternation with the same seeds (:func:`_alternate`), a random display
+    texture (so that a sample's texel shows in the image): samples/s ratios and the images' agreement (relative
+    change of the mean; the largest per-pixel difference and the fraction of pixels that differ by more than 1e-6 of
+    the image maximum: samples moved across a texel edge by a float rounding of the plane hit)."""
+    rs = _default_scene(res, lambda h, w: np.random.default_rng(0).random((h, w)).astype(np.float32))
+    face = rs.integrator._flat
+    if face is None:
+        raise SystemExit("flat: the default scene's lens has no flat end face")
+
+    def setup(v):
+        def f():
+            rs.integrator._flat = v
+        return f
+
+    out, imgs = _alternate(rs, {"baseline": setup(None), "current": setup(face)}, pairs, spp)
+    a, b = imgs["baseline"][-1], imgs["current"][-1]
+    out.update(flat_face=rs.mesh_info["flat_face"], max_pixel_diff_rel_to_max=float(np.abs(a - b).max() / a.max()),
+               pixels_differing_frac=float(np.mean(np.abs(a - b) > 1e-6 * a.max())))
+    return out
 
 
 def sensor_ratio(res="256x171", spp=16, scene="scenes/lcd.xml", lensfollow=True, repeats=5):
@@ -322,6 +379,11 @@ def main(argv=None):
         m = res["mesh_ab"]
         print("mesh", json.dumps({k: m[k] for k in ("triangles", "max_sag_error_mm", "ratio_wall_median",
                                                      "ratio_cpu_median", "image_mean_rel_change")}), flush=True)
+    if "flat" in parts:
+        res["flat_ab"] = flat_ab()
+        m = res["flat_ab"]
+        print("flat", json.dumps({k: m[k] for k in ("ratio_wall_median", "ratio_cpu_median", "image_mean_rel_change",
+                                                     "max_pixel_diff_rel_to_max", "pixels_differing_frac")}), flush=True)
     if "memory" in parts:
         res["memory"] = [memory("1024x683", 4), memory("600x400" if args.quick else "6000x4000", 1)]
         print("memory", res["memory"], flush=True)

@@ -324,7 +324,7 @@ def _make_class():
             if not shape:
                 raise ValueError(f"lensfollow: the flat face's shape {sid!r} is not a lens shape of the scene")
             # the last segment in a scene without the lens: only when no other lens shape could be met there
-            rest = self._rest_scene(scene, shape[0]) if len(lens_shapes) == 1 and getattr(self, '_ab_rest', True) else None
+            rest = self._rest_scene(scene, shape[0]) if len(lens_shapes) == 1 else None
             return z, s, r, mi.ShapePtr(shape[0]), rest
 
         def _rest_scene(self, scene, lens_shape):
