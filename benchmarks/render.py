@@ -197,16 +197,16 @@ def flat_ab(pairs=6, res="600x400", spp=16):
     change of the mean; the largest per-pixel difference and the fraction of pixels that differ by more than 1e-6 of
     the image maximum: samples moved across a texel edge by a float rounding of the plane hit)."""
     rs = _default_scene(res, lambda h, w: np.random.default_rng(0).random((h, w)).astype(np.float32))
-    face = rs.integrator._flat
+    face = rs.integrator.flat_face()
     if face is None:
         raise SystemExit("flat: the default scene's lens has no flat end face")
 
     def setup(v):
         def f():
-            rs.integrator._flat = v
+            rs.integrator.set_flat_face(*v)
         return f
 
-    out, imgs = _alternate(rs, {"baseline": setup(None), "current": setup(face)}, pairs, spp)
+    out, imgs = _alternate(rs, {"baseline": setup((None,)), "current": setup(face)}, pairs, spp)
     a, b = imgs["baseline"][-1], imgs["current"][-1]
     out.update(flat_face=rs.mesh_info["flat_face"], max_pixel_diff_rel_to_max=float(np.abs(a - b).max() / a.max()),
                pixels_differing_frac=float(np.mean(np.abs(a - b) > 1e-6 * a.max())))

@@ -21,6 +21,17 @@ measured). This integrator
 - adds the emission of the first emitter hit (front side), ends the path on any other surface
   (the aperture stop, lens barrel: absorbing).
 
+- **flat end face in closed form** (:meth:`~LensFollowIntegrator.set_flat_face`, set by
+  :class:`simcapture.render.scene.RenderScene` from :func:`simcapture.optics.mesh.flat_end_face`): the folded plate's
+  plane front. A ray inside the glass (or beyond the plane) heading to the plane within the face's disc asks
+  ``ray_test`` whether anything lies on its segment to the plane; if not, its hit is the plane point with the face's
+  normal (what the mesh returns there, to float rounding), else (a riser, the rim, a re-hit of the folded surface:
+  ~9 % of the plate's inner rays) it is traced through the mesh. A ray out through the face heading away cannot meet
+  the lens again (the face is the mesh's extreme z): its last segment is traced after the loop in a scene of the
+  other shapes (display, stop). Nothing is culled. Measured on the default scene: 1.28x camera samples/s
+  (``benchmarks/render.py --parts flat``), the closest-hit search through the 290,400-triangle mesh being most of a
+  sample's cost.
+
 It refracts about the interpolated **shading** normal (analytic normals of the lens mesh), as
 Mitsuba's ``dielectric`` does. Measured on this scene: ~1.7x faster per sample than ``path``
 (DESIGN.md). Use ``path`` (``integrator=path`` in the scenes) for ghosts.
@@ -85,7 +96,7 @@ def _make_class():
             self.wavelength_u = None
             self._lens_cache: tuple | None = None
             #: (z_mm, outward_z, radius_mm, shape_id) of a flat end face traced analytically (set_flat_face)
-            self._flat = None
+            self._flat = self._flat_face = None
 
         @staticmethod
         def _check_eta(value: float) -> None:
@@ -189,7 +200,7 @@ def _make_class():
             hit that is known in closed form is skipped. Under JIT only (the scalar fallback traces the mesh).
             """
             if face is None:
-                self._flat = None
+                self._flat = self._flat_face = None
                 return
             r, s = float(face.radius_mm), float(face.outward_z)
             if not (r > 0 and s in (-1.0, 1.0) and math.isfinite(float(face.z_mm))):
@@ -197,6 +208,11 @@ def _make_class():
             if self._face_iface is not None:
                 raise ValueError("lensfollow: a flat face needs a solid lens (one eta), not per-face interfaces")
             self._flat = (float(face.z_mm), s, r, str(shape_id))
+            self._flat_face = (face, str(shape_id))
+
+        def flat_face(self):
+            """``(face, shape_id)`` set by :meth:`set_flat_face`, or None."""
+            return self._flat_face
 
         def eta_value(self) -> float:
             return self._eta_value

@@ -83,15 +83,14 @@ def _lanes(rs, spp, seed):
 def test_closed_form_face_matches_the_mesh_per_lane(scenes, lens):
     rs = scenes[lens]
     integ = rs.integrator
-    face = rs.mesh_info["flat_face"]
-    assert face is not None and integ._flat is not None
-    flat = integ._flat
+    face = integ.flat_face()
+    assert face is not None and rs.mesh_info["flat_face"]["radius_mm"] == face[0].radius_mm
     try:
         a = _lanes(rs, 16, 3)
-        integ._flat = None
+        integ.set_flat_face(None)
         b = _lanes(rs, 16, 3)
     finally:
-        integ._flat = flat
+        integ.set_flat_face(*face)
     lit = b > 0
     assert lit.mean() > 0.3           # a uniform display: most lanes reach it
     # the same lanes reach the display (a flip only where rounding moves a ray across the display's or stop's edge)
