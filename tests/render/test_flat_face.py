@@ -100,3 +100,19 @@ def test_closed_form_face_matches_the_mesh_per_lane(scenes, lens):
     # the transmittance (1 - F) of every interface agrees to float rounding, lane by lane
     assert np.quantile(rel, 0.9999) < 1e-4 and np.median(rel) < 1e-6
     assert a.sum() / b.sum() == pytest.approx(1.0, abs=1e-5)
+
+
+def test_last_segment_sees_a_new_display_texture(scenes):
+    """The scene without the lens (the last segment after the flat face) shares the display's texture object: a
+    texture uploaded after its first use is what it shows (radiance x 2.5 -> every lit lane x 2.5)."""
+    rs = scenes["peng2019_3mm_folded"]
+    tex_w, tex_h = rs.plan.display["texture_px"]
+    a = _lanes(rs, 4, 5)
+    try:
+        rs.set_display(np.full((tex_h, tex_w), 2.5, np.float32))
+        b = _lanes(rs, 4, 5)
+    finally:
+        rs.set_display(np.ones((tex_h, tex_w), np.float32))
+    assert (a > 0).mean() > 0.3
+    np.testing.assert_allclose(b, 2.5 * a, rtol=1e-6)
+
