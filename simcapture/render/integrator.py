@@ -316,7 +316,8 @@ def _make_class():
                 return si.spawn_ray(wo), throughput, result, alive, depth + 1, inside, exited
 
             # a symbolic loop: a SIMD packet stops as soon as all its paths have ended (most end after 3 of the
-            # max_interfaces + 1 intersections an unrolled loop would trace for every lane)
+            # max_interfaces + 1 intersections an unrolled loop would trace for every lane; 2 with the flat face).
+            # An evaluated loop (mode="evaluated", compress=True) measured 0.78x of this one
             state = (mi.Ray3f(ray), mi.Spectrum(1.0), mi.Spectrum(0.0), mi.Bool(active), mi.UInt32(0), mi.Bool(False),
                      mi.Bool(False))
             ray, throughput, result, _, depth, _, exited = dr.while_loop(
