@@ -86,39 +86,61 @@ def rel_diff(a_ch: np.ndarray, b_ch: np.ndarray, ref_ch: np.ndarray, mask: np.nd
     return float(np.sqrt(np.mean(d ** 2) / np.mean(np.asarray(ref_ch, np.float64)[:, mask] ** 2)))
 
 
+def batches_error(test_ch: np.ndarray, ref_batches_ch: np.ndarray, mask: np.ndarray) -> float:
+    """Noise-corrected relative RMSE of ``test_ch`` against the mean of ``ref_batches_ch (K, 3, H, W)`` (its
+    variance-of-the-mean the noise subtracted)."""
+    var = ref_batches_ch.var(axis=0, ddof=1) / ref_batches_ch.shape[0]
+    return report.error_metrics(test_ch, ref_batches_ch.mean(axis=0), var, {"all": mask})["all"]["all"]["rel_rmse"]
+
+
+def leave_one_out_errors(test_ch: np.ndarray, ref_batches_ch: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """:func:`batches_error` against each leave-one-out set of the K reference batches (kept to pair two
+    configurations' errors on the same reference)."""
+    return np.array([batches_error(test_ch, np.delete(ref_batches_ch, i, axis=0), mask)
+                     for i in range(ref_batches_ch.shape[0])])
+
+
+def jackknife_se(loo: np.ndarray) -> float:
+    """Jackknife standard error of a statistic from its K leave-one-out values."""
+    K = loo.size
+    return float(np.sqrt((K - 1) / K * np.sum((loo - loo.mean()) ** 2)))
+
+
 def jackknife_error(test_ch: np.ndarray, ref_batches_ch: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
     """Noise-corrected relative RMSE of ``test_ch`` against the mean of ``ref_batches_ch (K, 3, H, W)`` and its
     jackknife standard error over the K batches (leave one out: mean and variance-of-the-mean of K - 1)."""
-    K = ref_batches_ch.shape[0]
+    return batches_error(test_ch, ref_batches_ch, mask), jackknife_se(leave_one_out_errors(test_ch, ref_batches_ch, mask))
 
-    def err(b):
-        ref = b.mean(axis=0)
-        var = b.var(axis=0, ddof=1) / b.shape[0]
-        return report.error_metrics(test_ch, ref, var, {"all": mask})["all"]["all"]["rel_rmse"]
 
-    full = err(ref_batches_ch)
-    loo = np.array([err(np.delete(ref_batches_ch, i, axis=0)) for i in range(K)])
-    return full, float(np.sqrt((K - 1) / K * np.sum((loo - loo.mean()) ** 2)))
+def measure_config(sess, L, base: FastSettings, change: dict, sub: int | None, ref_b_ch: np.ndarray,
+                   mask: np.ndarray, repeats: int = 1) -> tuple[np.ndarray, dict]:
+    """One fast configuration (``base`` with ``change``; ``sub`` sub-wavelengths per band or None) on radiance
+    ``L``: its camera channels and a row with its set-up, time per image (best of ``repeats``), noise-corrected
+    error against the reference batches ``ref_b_ch`` (jackknife) and operator ranks."""
+    from dataclasses import replace
+
+    fr, t_setup = report.make_fast(sess, replace(base, **change), sub_wavelengths=sub)
+    E, t_img, _ = report.fast_bands(fr, sess, L)
+    t_img = min([t_img] + [report.fast_bands(fr, sess, L)[1] for _ in range(repeats - 1)])
+    ch = report.to_channels(sess, E)
+    loo = leave_one_out_errors(ch, ref_b_ch, mask)
+    return ch, {"change": change | ({"sub_wavelengths": sub} if sub else {}), "setup_s": t_setup,
+                "time_s": t_img, "rel_rmse": batches_error(ch, ref_b_ch, mask), "rel_rmse_se": jackknife_se(loo),
+                "rel_rmse_leave_one_out": loo.tolist(), "core_tail_ranks": fr.info["core_tail_ranks"],
+                "n_nodes": fr.info["n_nodes"][0]}
 
 
 def decompose(sess, L, E_default, ref_ch, ref_b_ch, mask, log=print, base: FastSettings | None = None,
               variants=VARIANTS, repeats: int = 1) -> dict:
     """The error decomposition of the module docstring, for one image (radiance ``L``; ``E_default`` its render
     with ``base``, default ``FastSettings()``); each variant's time per image is the best of ``repeats``."""
-    from dataclasses import replace
-
     base = base or FastSettings()
     ch0 = report.to_channels(sess, E_default)
     rows, chans = {}, {}
     for name, change, sub in variants:
-        fr, t_setup = report.make_fast(sess, replace(base, **change), sub_wavelengths=sub)
-        E, t_img, _ = report.fast_bands(fr, sess, L)
-        t_img = min([t_img] + [report.fast_bands(fr, sess, L)[1] for _ in range(repeats - 1)])
-        ch = chans[name] = report.to_channels(sess, E)
-        e, se = jackknife_error(ch, ref_b_ch, mask)
-        rows[name] = {"change": change | ({"sub_wavelengths": sub} if sub else {}), "setup_s": t_setup,
-                      "time_s": t_img, "diff_to_default": rel_diff(ch, ch0, ref_ch, mask),
-                      "rel_rmse": e, "rel_rmse_se": se}
+        ch, rows[name] = measure_config(sess, L, base, change, sub, ref_b_ch, mask, repeats)
+        chans[name] = ch
+        rows[name]["diff_to_default"] = rel_diff(ch, ch0, ref_ch, mask)
         log(f"  [{name:>18s}] set-up {t_setup:6.1f} s, {t_img:5.2f} s/image: differs from the default by "
             f"{100 * rows[name]['diff_to_default']:.3f} %; vs reference {100 * e:.3f} ± {100 * se:.3f} %", flush=True)
     sig = rows["seed 1"]["diff_to_default"] / np.sqrt(2)
@@ -141,6 +163,49 @@ def decompose(sess, L, E_default, ref_ch, ref_b_ch, mask, log=print, base: FastS
     return {"variants": rows, "components": comp, "before_after": extra}
 
 
+#: the sweep's configurations (``--sweep``): (name, FastSettings changes, sub-wavelengths per band or None)
+SWEEP = (
+    ("default", {}, None),
+    ("core 18", {"core_half_px": 18}, None),
+    ("core 24", {"core_half_px": 24}, None),
+    ("core 36", {"core_half_px": 36}, None),
+    ("tail rank 48", {"tail_max_rank": 48}, None),
+    ("core 24, tail rank 48", {"core_half_px": 24, "tail_max_rank": 48}, None),
+    ("core 24, tail rank 48, rank 64", {"core_half_px": 24, "tail_max_rank": 48, "max_rank": 64}, None),
+    ("core 24, tail rank 48, rank 80", {"core_half_px": 24, "tail_max_rank": 48, "max_rank": 80}, None),
+    ("core 24, tail rank 48, rank 128", {"core_half_px": 24, "tail_max_rank": 48, "max_rank": 128}, None),
+    ("rings 14, core 24, tail rank 48", {"n_rings": 14, "core_half_px": 24, "tail_max_rank": 48}, None),
+    ("rings 20, core 24, tail rank 48", {"n_rings": 20, "core_half_px": 24, "tail_max_rank": 48}, None),
+    ("rings 20, core 24, tail rank 48, rank 80", {"n_rings": 20, "core_half_px": 24, "tail_max_rank": 48,
+                                                  "max_rank": 80}, None),
+)
+
+
+def sweep(sess, L, base: FastSettings, ref_b_ch, mask, fit: dict, configs=SWEEP, repeats: int = 3,
+          log=print) -> dict:
+    """Each configuration's error, time per image and figure of merit ``1 / (err² t)`` (s⁻¹), with the speed-up
+    over the trace it implies (``fit``: the trace's ``c`` of ``err = c / sqrt(spp)`` and ``s_per_spp``, measured in
+    this run: ``t_trace = s_per_spp (c / err)²``). The ratio of a configuration's figure to the first one's has a
+    paired jackknife error (the same reference batches left out of both errors)."""
+    rows = {}
+    for name, change, sub in configs:
+        _, row = measure_config(sess, L, base, change, sub, ref_b_ch, mask, repeats)
+        e, t = row["rel_rmse"], row["time_s"]
+        row["merit_per_s"] = 1.0 / (e * e * t) if e > 0 else float("inf")
+        row["speedup_per_image"] = fit["s_per_spp"] * (fit["c"] / e) ** 2 / t if e > 0 else float("inf")
+        first = next(iter(rows.values()), row)
+        loo0, loo = np.array(first["rel_rmse_leave_one_out"]), np.array(row["rel_rmse_leave_one_out"])
+        row["merit_vs_first"] = first["rel_rmse"] ** 2 * first["time_s"] / (e * e * t)
+        row["merit_vs_first_se"] = jackknife_se(loo0 ** 2 / loo ** 2) * first["time_s"] / t
+        rows[name] = row
+        log(f"  [{name:>42s}] set-up {row['setup_s']:5.1f} s, {t:5.2f} s/image, rel RMSE {100 * e:.3f} ± "
+            f"{100 * row['rel_rmse_se']:.3f} %, ranks {row['core_tail_ranks'][0]}, {row['n_nodes']} nodes: "
+            f"1/(err² t) {row['merit_per_s']:.3g}/s = {row['merit_vs_first']:.2f} ± {row['merit_vs_first_se']:.2f} "
+            f"x the first, speed-up {row['speedup_per_image']:.0f}x", flush=True)
+    best = max(rows, key=lambda k: rows[k]["merit_per_s"])
+    return {"configs": rows, "best": best, "trace_fit": fit}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="scenes/lcd.xml")
@@ -152,8 +217,24 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=3, help="fast applications per image; the best is its time")
     ap.add_argument("--decompose", action=argparse.BooleanOptionalAction, default=True,
                     help="measure the fast error's causes on the first image (see the module docstring)")
+    ap.add_argument("--sweep", action=argparse.BooleanOptionalAction, default=False,
+                    help="on the first image, measure 1/(err² t) of the configurations of SWEEP (or --sweep-json) "
+                         "and write them to --sweep-out")
+    ap.add_argument("--sweep-json", default=None,
+                    help="a JSON file of [name, FastSettings changes, sub-wavelengths or null] rows to sweep instead")
+    ap.add_argument("--sweep-out", default=str(Path(__file__).parent / "results" / "fast_sweep.json"))
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fast_vs_trace.json"))
     args = ap.parse_args(argv)
+    configs = SWEEP
+    if args.sweep_json:
+        import json
+
+        configs = tuple((str(n), dict(c), None if sub is None else int(sub))
+                        for n, c, sub in json.loads(Path(args.sweep_json).read_text()))
+        for _, c, _ in configs:
+            bad = set(c) - set(FastSettings.__dataclass_fields__)
+            if bad:
+                raise SystemExit(f"--sweep-json: unknown FastSettings fields {sorted(bad)}")
     if args.repeats < 1:
         raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
     from simcapture.render import CaptureSession
@@ -250,6 +331,17 @@ def main(argv=None) -> dict:
             print(f"    {'quadrature sum':28s} {100 * quad:6.3f} %  of the total {100 * e_fast_j:.3f} ± "
                   f"{100 * e_fast_se:.3f} %; unexplained {100 * dec['total']['unexplained']:.3f} %; dominant: "
                   f"{dec['total']['dominant']}", flush=True)
+        if args.sweep and i == 0:
+            print("  sweep (the same reference; figure of merit 1/(err² t), the trace's time going as err⁻²):",
+                  flush=True)
+            sw = sweep(sess, L, base, report.to_channels(sess, ref_run.batches), masks["all"],
+                       rec["trace_fit"], configs=configs, repeats=args.repeats)
+            sw.update(defines=defines, ref_spp=args.ref_spp, image=img, load_average_start=list(load_start),
+                      load_average_end=list(os.getloadavg()), total_time_s=time.perf_counter() - t_all)
+            write_json(args.sweep_out, sw)
+            print(f"  best: {sw['best']}; load average {load_start[0]:.1f} -> {os.getloadavg()[0]:.1f}; "
+                  f"wrote {args.sweep_out} (the sweep measures the first image only; {args.out} is left as it was)")
+            return {**out, "sweep": sw}
         write_json(args.out, {**out, "partial": True})          # keep what is measured so far
     errs = [r["fast"]["rel_rmse"] for r in out["images"].values()]
     sp = [r["speedup_per_image"] for r in out["images"].values()]
