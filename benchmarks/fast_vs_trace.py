@@ -121,13 +121,41 @@ def measure_config(sess, L, base: FastSettings, change: dict, sub: int | None, r
 
     fr, t_setup = report.make_fast(sess, replace(base, **change), sub_wavelengths=sub)
     E, t_img, _ = report.fast_bands(fr, sess, L)
-    t_img = min([t_img] + [report.fast_bands(fr, sess, L)[1] for _ in range(repeats - 1)])
+    t_img, cpu = [t_img], []
+    for _ in range(repeats - 1):
+        c0 = time.process_time()
+        t_img.append(report.fast_bands(fr, sess, L)[1])
+        cpu.append(time.process_time() - c0)
     ch = report.to_channels(sess, E)
     loo = leave_one_out_errors(ch, ref_b_ch, mask)
     return ch, {"change": change | ({"sub_wavelengths": sub} if sub else {}), "setup_s": t_setup,
-                "time_s": t_img, "rel_rmse": batches_error(ch, ref_b_ch, mask), "rel_rmse_se": jackknife_se(loo),
+                "time_s": min(t_img), "times_s": t_img, "cpu_s": min(cpu) if cpu else float("nan"),
+                "rel_rmse": batches_error(ch, ref_b_ch, mask), "rel_rmse_se": jackknife_se(loo),
                 "rel_rmse_leave_one_out": loo.tolist(), "core_tail_ranks": fr.info["core_tail_ranks"],
                 "n_nodes": fr.info["n_nodes"][0]}
+
+
+def cached_reference(sess, L, spp: int, seed: int, key: dict | None, folder=None):
+    """:func:`simcapture.report.reference` (8 batches), kept in ``folder`` (default: the system's temporary folder)
+    under a hash of ``key`` (the scene file's text, its defines and the image), ``spp`` and ``seed`` when ``key`` is
+    given (``--ref-cache``: repeated sweeps on one reference); ``None``: traced."""
+    if not key:
+        return report.reference(sess, L, spp, 8, seed=seed)
+    from simcapture.io import atomic_path, sha256_json
+
+    path = Path(folder or tempfile.gettempdir()) / "fast_vs_trace_ref" / (sha256_json(
+        {**key, "spp": spp, "seed": seed})[:24] + ".npz")
+    if path.exists():
+        z = np.load(path)
+        run = report.TraceRun(z["mean"], z["batches"], float(z["time_s"]), spp)
+        print(f"  reference from {path}")
+    else:
+        run = report.trace_bands(sess, L, spp, 8, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, mean=run.mean, batches=run.batches, time_s=run.time_s)
+    ch_b = report.to_channels(sess, run.batches)
+    return report.to_channels(sess, run.mean), ch_b.var(axis=0, ddof=1) / ch_b.shape[0], run
 
 
 def decompose(sess, L, E_default, ref_ch, ref_b_ch, mask, log=print, base: FastSettings | None = None,
@@ -182,28 +210,34 @@ SWEEP = (
 
 
 def sweep(sess, L, base: FastSettings, ref_b_ch, mask, fit: dict, configs=SWEEP, repeats: int = 3,
-          log=print) -> dict:
+          cost: str = "wall", log=print) -> dict:
     """Each configuration's error, time per image and figure of merit ``1 / (err² t)`` (s⁻¹), with the speed-up
     over the trace it implies (``fit``: the trace's ``c`` of ``err = c / sqrt(spp)`` and ``s_per_spp``, measured in
     this run: ``t_trace = s_per_spp (c / err)²``). The ratio of a configuration's figure to the first one's has a
-    paired jackknife error (the same reference batches left out of both errors)."""
+    paired jackknife error (the same reference batches left out of both errors). ``cost``: ``"wall"`` (the best
+    of ``repeats`` wall-clock times: the figure on an idle machine) or ``"cpu"`` (the process's CPU seconds of the
+    best repeat, all FFT threads: less sensitive to other processes on a shared machine) ranks the configurations;
+    both are recorded."""
+    if cost not in ("wall", "cpu"):
+        raise ValueError(f"cost must be 'wall' or 'cpu', got {cost!r}")
     rows = {}
     for name, change, sub in configs:
-        _, row = measure_config(sess, L, base, change, sub, ref_b_ch, mask, repeats)
-        e, t = row["rel_rmse"], row["time_s"]
+        _, row = measure_config(sess, L, base, change, sub, ref_b_ch, mask, max(2, repeats))
+        e, t = row["rel_rmse"], row["time_s"] if cost == "wall" else row["cpu_s"]
         row["merit_per_s"] = 1.0 / (e * e * t) if e > 0 else float("inf")
-        row["speedup_per_image"] = fit["s_per_spp"] * (fit["c"] / e) ** 2 / t if e > 0 else float("inf")
+        row["speedup_per_image"] = fit["s_per_spp"] * (fit["c"] / e) ** 2 / row["time_s"] if e > 0 else float("inf")
         first = next(iter(rows.values()), row)
+        t0 = first["time_s"] if cost == "wall" else first["cpu_s"]
         loo0, loo = np.array(first["rel_rmse_leave_one_out"]), np.array(row["rel_rmse_leave_one_out"])
-        row["merit_vs_first"] = first["rel_rmse"] ** 2 * first["time_s"] / (e * e * t)
-        row["merit_vs_first_se"] = jackknife_se(loo0 ** 2 / loo ** 2) * first["time_s"] / t
+        row["merit_vs_first"] = first["rel_rmse"] ** 2 * t0 / (e * e * t)
+        row["merit_vs_first_se"] = jackknife_se(loo0 ** 2 / loo ** 2) * t0 / t
         rows[name] = row
-        log(f"  [{name:>42s}] set-up {row['setup_s']:5.1f} s, {t:5.2f} s/image, rel RMSE {100 * e:.3f} ± "
-            f"{100 * row['rel_rmse_se']:.3f} %, ranks {row['core_tail_ranks'][0]}, {row['n_nodes']} nodes: "
-            f"1/(err² t) {row['merit_per_s']:.3g}/s = {row['merit_vs_first']:.2f} ± {row['merit_vs_first_se']:.2f} "
-            f"x the first, speed-up {row['speedup_per_image']:.0f}x", flush=True)
+        log(f"  [{name:>42s}] set-up {row['setup_s']:5.1f} s, {row['time_s']:5.2f} s/image ({row['cpu_s']:5.2f} "
+            f"CPU s), rel RMSE {100 * e:.3f} ± {100 * row['rel_rmse_se']:.3f} %, ranks {row['core_tail_ranks'][0]}, "
+            f"{row['n_nodes']} nodes: 1/(err² t) = {row['merit_vs_first']:.2f} ± {row['merit_vs_first_se']:.2f} x the "
+            f"first ({cost} time), speed-up {row['speedup_per_image']:.0f}x (wall)", flush=True)
     best = max(rows, key=lambda k: rows[k]["merit_per_s"])
-    return {"configs": rows, "best": best, "trace_fit": fit}
+    return {"configs": rows, "best": best, "trace_fit": fit, "cost": cost}
 
 
 def main(argv=None) -> dict:
@@ -222,7 +256,11 @@ def main(argv=None) -> dict:
                          "and write them to --sweep-out")
     ap.add_argument("--sweep-json", default=None,
                     help="a JSON file of [name, FastSettings changes, sub-wavelengths or null] rows to sweep instead")
+    ap.add_argument("--sweep-cost", choices=("wall", "cpu"), default="wall",
+                    help="the time in the sweep's figure of merit: wall clock (idle machine) or CPU seconds (shared)")
     ap.add_argument("--sweep-out", default=str(Path(__file__).parent / "results" / "fast_sweep.json"))
+    ap.add_argument("--ref-cache", action=argparse.BooleanOptionalAction, default=False,
+                    help="keep the reference trace in the temporary folder and reuse it (sweeps on one reference)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "fast_vs_trace.json"))
     args = ap.parse_args(argv)
     configs = SWEEP
@@ -256,7 +294,9 @@ def main(argv=None) -> dict:
     images = [x for x in args.images.split(",") if x]
     for i, img in enumerate(images):
         L = report.display_radiance(sess, img)
-        ref_ch, ref_var, ref_run = report.reference(sess, L, args.ref_spp, 8, seed=100 + i)
+        ref_ch, ref_var, ref_run = cached_reference(sess, L, args.ref_spp, 100 + i,
+                                                    args.ref_cache and {"scene": Path(args.scene).read_text(),
+                                                                       "defines": defines, "image": img})
         masks = report.regions(fr.footprint(sess.panel_geometry()))
         E, t_first, info = report.fast_bands(fr, sess, L)
         t_reps = [t_first] + [report.fast_bands(fr, sess, L)[1] for _ in range(args.repeats - 1)]
@@ -335,7 +375,7 @@ def main(argv=None) -> dict:
             print("  sweep (the same reference; figure of merit 1/(err² t), the trace's time going as err⁻²):",
                   flush=True)
             sw = sweep(sess, L, base, report.to_channels(sess, ref_run.batches), masks["all"],
-                       rec["trace_fit"], configs=configs, repeats=args.repeats)
+                       rec["trace_fit"], configs=configs, repeats=args.repeats, cost=args.sweep_cost)
             sw.update(defines=defines, ref_spp=args.ref_spp, image=img, load_average_start=list(load_start),
                       load_average_end=list(os.getloadavg()), total_time_s=time.perf_counter() - t_all)
             write_json(args.sweep_out, sw)

@@ -184,9 +184,6 @@ class FastSettings:
     n_rings : traced fields / interpolation rings from the axis to the padded film corner (>= 2).
     ring_power : ring ``i`` of ``n`` lies at film radius ``r_max (i / (n - 1))**ring_power`` (1: equally spaced;
         below 1 the rings crowd outwards, where the PSF changes fastest and most pixels lie).
-    kernel_frame : the point every kernel is centred on and the source placed by: ``"image_point"`` (the capture's
-        GT mapping, the PSF peak, when the renderer is given one; else the chief ray) or ``"centroid"`` (each PSF's
-        energy centroid, per band). The same operator in either frame; only its interpolation between nodes differs.
     arc_spacing_px : largest arc between nodes on a ring (default: the ring spacing).
     rays_per_psf : rays per traced PSF and band.
     support_energy : fraction of each PSF's energy the kernel support must hold (adaptive support).
@@ -239,7 +236,6 @@ class FastSettings:
 
     n_rings: int = 10
     ring_power: float = 1.0
-    kernel_frame: str = "image_point"
     arc_spacing_px: float | None = None
     rays_per_psf: int = 32768
     support_energy: float = 0.999
@@ -284,8 +280,6 @@ class FastSettings:
             raise ValueError(f"FastSettings.n_rings must be an integer >= 2, got {self.n_rings!r}")
         if not (np.isfinite(self.ring_power) and 0.25 <= self.ring_power <= 4.0):
             raise ValueError(f"FastSettings.ring_power must be in [0.25, 4], got {self.ring_power!r}")
-        if self.kernel_frame not in ("image_point", "centroid"):
-            raise ValueError(f"FastSettings.kernel_frame must be 'image_point' or 'centroid', got {self.kernel_frame!r}")
         if self.arc_spacing_px is not None and not self.arc_spacing_px > 0:
             raise ValueError(f"FastSettings.arc_spacing_px must be positive, got {self.arc_spacing_px!r}")
         if not (0.5 < self.support_energy <= 1.0):
@@ -432,8 +426,7 @@ class FastRenderer:
     def _kw(self):
         return dict(sensor_z_mm=self.sensor_z_mm, object_distance_mm=self.object_distance_mm,
                     tracer=self._tracer, seed=self.settings.seed, chief_tracer=self._chief_tracer,
-                    reference="centroid" if self.settings.kernel_frame == "centroid" else
-                    self.image_point if self.image_point is not None else "chief")
+                    reference=self.image_point if self.image_point is not None else "chief")
 
     def _map(self, **kw) -> PSFMap:
         """A PSF map of this renderer's lens, focus and tracer, through the cache (``settings.cache_dir``)."""

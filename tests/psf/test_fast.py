@@ -96,35 +96,3 @@ def test_ring_power_places_the_traced_fields_on_film_radii_to_that_power(thin_le
     with pytest.raises(ValueError, match="ring_power"):
         FastSettings(ring_power=0.0)
 
-
-def test_kernel_frame_centroid_is_the_same_operator_as_an_offset_image_point(thin_lens):
-    """Kernels centred on an image point 3 % outside the centroid (1 px at the film's corner) and the source
-    placed by it, or both by the centroid: the same film irradiance; the frame only moves the interpolation."""
-    from scipy.ndimage import gaussian_filter
-
-    s = thin_lens.conjugate_mm(D) + 1.0
-    mag = s / D                                  # the chief ray (through the thin lens) on the defocused film
-
-    def fast(frame, image_point=None):
-        return FastRenderer(thin_lens, sensor_z_mm=s, object_distance_mm=D, film=FILM, wavelengths_nm=[550.0],
-                            settings=FastSettings(n_rings=5, rays_per_psf=16384, supersample=2, kernel_frame=frame),
-                            tracer=thin_lens.trace, image_point=image_point)
-
-    fr_c = fast("centroid")
-    fr_i = fast("image_point", image_point=lambda h: 1.03 * mag * np.asarray(h, dtype=np.float64))
-    panel = PanelGeometry(FILM.width_px * FILM.pitch_mm / mag, FILM.height_px * FILM.pitch_mm / mag)
-    disp = gaussian_filter(np.random.default_rng(1).random((32, 40)), 1.5)[None]
-    a, _ = fr_c.render_bands(disp, panel)
-    b, _ = fr_i.render_bands(disp, panel)
-    assert fr_c.psf_map.info["reference"] == "centroid" and fr_i.psf_map.info["reference"] == "image_point"
-    # the reference points differ by the 3 % (the kernels' offsets make up for it) ...
-    h = fr_c.psf_map.field_heights_mm[2]
-    assert fr_i.psf_map.film_radius_mm(0, h) / fr_c.psf_map.film_radius_mm(0, h) == pytest.approx(1.03, abs=3e-3)
-    rel = lambda x, y: float(np.sqrt(np.mean((x - y) ** 2) / np.mean(y ** 2)))
-    inner = (slice(None), slice(4, -4), slice(4, -4))
-    assert rel(b[inner], a[inner]) < 3e-3          # measured 2.3e-3 (the tent splat at two sub-pixel phases)
-    # ... while the offset itself, left uncompensated, moves the image by up to 1 px: a 1-px shift is 3.6 %
-    moved = np.roll(a, 1, axis=2)
-    assert rel(moved[inner], a[inner]) > 10 * rel(b[inner], a[inner])
-    with pytest.raises(ValueError, match="kernel_frame"):
-        FastSettings(kernel_frame="peak")
