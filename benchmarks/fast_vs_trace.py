@@ -45,6 +45,16 @@ fast-vs-fast difference carries no trace noise.
 The variants that keep the default's PSF map take it from a PSF-map cache (a temporary folder; the default's own
 set-up is timed with the map traced, a miss).
 
+**Sweep** (``--sweep``, on the first image only; ``fast_vs_trace.json`` is then left as it was): the configurations
+of :data:`SWEEP` (or ``--sweep-json``: rows ``[name, FastSettings changes, sub-wavelengths or null]``) against the same
+reference, each with its error, time per image (best of ``--repeats`` wall-clock applications, and the process's
+CPU seconds) and **figure of merit** ``1 / (err² t)``: the trace's time goes as ``err⁻²``, so the speed-up
+``t_trace(err) / t`` is proportional to it. Its ratio to the first row has a paired jackknife error (the same
+reference batch left out of both errors). ``--sweep-cost cpu`` ranks by CPU seconds (a shared machine's load moves
+wall-clock times by 2x between rows); ``--ref-cache`` keeps the reference in the temporary folder for the next sweep.
+Writes ``benchmarks/results/fast_sweep.json`` (``--sweep-out``). Run: ``python benchmarks/fast_vs_trace.py --images
+skimage:astronaut --sweep --no-decompose --ref-spp 1024`` (~10 min idle).
+
 The **trace reference's own noise** is subtracted from every error against it (module :mod:`simcapture.report`);
 the uncertainty of that noise-corrected error is the jackknife over the reference's batches. The sum of the
 components' squares is compared with the total's square: what is left is a bias none of the knobs moves.

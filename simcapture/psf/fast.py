@@ -3,7 +3,7 @@ r"""Fast image formation (``--method fast``): display radiance -> film irradianc
 Outline (per band ``b``)
 ------------------------
 1. **PSF map** (:func:`simcapture.psf.maps.compute_psf_map`): PSFs traced at ``n_rings`` display
-   heights whose centroids land on equally spaced film radii from the axis to where the display's
+   heights whose reference points land on film radii (equally spaced, or crowded outwards by ``ring_power``) from the axis to where the display's
    image ends (its corner, or the padded film's corner if the display overfills the film); a cheap
    pilot trace (1024 rays per field) gives the distortion that places them. The film grid is padded
    (by up to the kernel half-width) only where the display's image reaches beyond the film.
@@ -181,7 +181,10 @@ class FastSettings:
 
     Attributes
     ----------
-    n_rings : traced fields / interpolation rings from the axis to the padded film corner (>= 2).
+    n_rings : traced fields / interpolation rings from the axis to the padded film corner (>= 2). 14 (was 10):
+        ``benchmarks/fast_vs_trace.py --sweep`` (180x120, 4 bands, 3 mm folded lens, core 18) measured 0.855 / 0.771 /
+        0.746 % rel. RMSE at 10 / 14 / 20 rings, at the same time per image (apply cost does not depend on the
+        nodes there); 20 rings' core node kernels (1204 nodes) would exceed ``LowRankSVPSF.NODE_KERNEL_BYTES``.
     ring_power : ring ``i`` of ``n`` lies at film radius ``r_max (i / (n - 1))**ring_power`` (1: equally spaced;
         below 1 the rings crowd outwards, where the PSF changes fastest and most pixels lie).
     arc_spacing_px : largest arc between nodes on a ring (default: the ring spacing).
@@ -201,9 +204,10 @@ class FastSettings:
     max_interfaces : lens crossings allowed on the mesh (the ``lensfollow`` integrator's
         ``max_depth - 1``; the scene default max_depth 5 -> 4).
     sag_tolerance_mm : mesh tessellation tolerance (the renderer's default).
-    core_half_px : half-width of the PSF core applied at full resolution (the rest, the tail, is
+    core_half_px : half-width of the PSF core applied at full resolution (film px; the rest, the tail, is
         applied on a grid binned ``tail_factor`` x ``tail_factor``; see
-        :class:`~simcapture.psf.svconv.SplitSVPSF`).
+        :class:`~simcapture.psf.svconv.SplitSVPSF`). 18 (was 12): the same sweep measured 0.955 / 0.908 / 0.855 /
+        0.877 / 0.877 % at 12 / 15 / 18 / 24 / 36 px (10 rings), the time per image within the load's noise (~5 %).
     tail_factor : odd binning factor of the tail grid (1: no split).
     tail_max_rank : cap on the tail's eigen-PSFs (None: ``max_rank``).
     tail_exact_mb : memory (MB = 1e6 bytes, per band, float32) for tail tiers applied node by node, without
@@ -234,7 +238,7 @@ class FastSettings:
         their inputs and of the tracing code); ``None``: no cache.
     """
 
-    n_rings: int = 10
+    n_rings: int = 14
     ring_power: float = 1.0
     arc_spacing_px: float | None = None
     rays_per_psf: int = 32768
@@ -247,7 +251,7 @@ class FastSettings:
     tracer: str = "auto"
     max_interfaces: int = 4
     sag_tolerance_mm: float = 1e-4
-    core_half_px: int = 12
+    core_half_px: int = 18
     tail_factor: int = 3
     tail_max_rank: int | None = 24
     tail_exact_mb: float = 160.0
