@@ -32,11 +32,12 @@ fast-vs-fast difference carries no trace noise.
 - ``psf_ray_noise``: the default with another PSF-map seed: ``D / sqrt(2)`` is the Monte Carlo noise of a
   ``rays_per_psf`` map; ``rays x4`` (same seed stream, 4x rays) checks its ``1/sqrt(rays)`` scaling.
 - ``eigen_truncation``: the same map with ``max_rank`` 192 / ``tail_max_rank`` 48 / ``rank_tol`` 1e-4.
-- ``core_tail_split``: the same map with twice the full-resolution core (``core_half_px`` 24): the tail's binning
-  moves out by 12 px. (``tail_factor`` 1 is no test: the binning factor is at least ``ceil(half / tail_max_half)``,
+- ``core_tail_split``: the same map with twice the full-resolution core (``core_half_px`` 36, the default 18): the tail's binning
+  moves out by 18 px. (``tail_factor`` 1 is no test: the binning factor is at least ``ceil(half / tail_max_half)``,
   11 for this scene's 866-px supersampled half-width, and an unsplit 1733-px kernel bank would need ~3 GB a band.)
-- ``field_interpolation``: 2x the rings (``n_rings`` 20); ``band_interpolation``: 8 sub-wavelengths per band
-  instead of 4. Both trace other PSFs, so their difference holds two maps' ray noise: ``2 sigma^2`` is subtracted.
+- ``field_interpolation``: 20 rings (the default has 14: the difference is about half, ``1 - (14/20)²``, of the
+  default's interpolation error if that goes as the ring spacing squared; it was 2x the rings while the default had
+  10); ``band_interpolation``: 8 sub-wavelengths per band instead of 4. Both trace other PSFs, so their difference holds two maps' ray noise: ``2 sigma^2`` is subtracted.
 - ``pixel_integral``: ``supersample`` 3 instead of 2 (the display integrated over 9 cells per film pixel): what
   the default's box-filtered source (``source_filter="box"``, :mod:`simcapture.psf.pixel_source`) leaves;
   ``pixel_integral_point_source``: the same step with the former point-sampled source (``"point"``, both
@@ -123,10 +124,11 @@ def jackknife_error(test_ch: np.ndarray, ref_batches_ch: np.ndarray, mask: np.nd
 
 
 def measure_config(sess, L, base: FastSettings, change: dict, sub: int | None, ref_b_ch: np.ndarray,
-                   mask: np.ndarray, repeats: int = 1) -> tuple[np.ndarray, dict]:
+                   mask: np.ndarray, repeats: int = 1, keep: list | None = None) -> tuple[np.ndarray, dict]:
     """One fast configuration (``base`` with ``change``; ``sub`` sub-wavelengths per band or None) on radiance
     ``L``: its camera channels and a row with its set-up, time per image (best of ``repeats``), noise-corrected
-    error against the reference batches ``ref_b_ch`` (jackknife) and operator ranks."""
+    error against the reference batches ``ref_b_ch`` (jackknife) and operator ranks. ``keep``: a list the
+    renderer is appended to (to time it again later)."""
     from dataclasses import replace
 
     fr, t_setup = report.make_fast(sess, replace(base, **change), sub_wavelengths=sub)
@@ -138,6 +140,8 @@ def measure_config(sess, L, base: FastSettings, change: dict, sub: int | None, r
         cpu.append(time.process_time() - c0)
     ch = report.to_channels(sess, E)
     loo = leave_one_out_errors(ch, ref_b_ch, mask)
+    if keep is not None:
+        keep.append(fr)
     return ch, {"change": change | ({"sub_wavelengths": sub} if sub else {}), "setup_s": t_setup,
                 "time_s": min(t_img), "times_s": t_img, "cpu_s": min(cpu) if cpu else float("nan"),
                 "rel_rmse": batches_error(ch, ref_b_ch, mask), "rel_rmse_se": jackknife_se(loo),
@@ -220,34 +224,44 @@ SWEEP = (
 
 
 def sweep(sess, L, base: FastSettings, ref_b_ch, mask, fit: dict, configs=SWEEP, repeats: int = 3,
-          cost: str = "wall", log=print) -> dict:
+          cost: str = "wall", rounds: int = 0, log=print) -> dict:
     """Each configuration's error, time per image and figure of merit ``1 / (err² t)`` (s⁻¹), with the speed-up
     over the trace it implies (``fit``: the trace's ``c`` of ``err = c / sqrt(spp)`` and ``s_per_spp``, measured in
     this run: ``t_trace = s_per_spp (c / err)²``). The ratio of a configuration's figure to the first one's has a
     paired jackknife error (the same reference batches left out of both errors). ``cost``: ``"wall"`` (the best
-    of ``repeats`` wall-clock times: the figure on an idle machine) or ``"cpu"`` (the process's CPU seconds of the
-    best repeat, all FFT threads: less sensitive to other processes on a shared machine) ranks the configurations;
-    both are recorded."""
+    wall-clock time: the figure on an idle machine) or ``"cpu"`` (the process's CPU seconds of the best repeat, all
+    FFT threads) ranks the configurations; both are recorded. ``rounds`` > 0: all renderers are kept (memory: their
+    transform caches) and, after the last is built, applied once each in turn for ``rounds`` rounds; the time is
+    then the best over the repeats and the rounds (a shared machine's load drifts between rows, not within a round)."""
     if cost not in ("wall", "cpu"):
         raise ValueError(f"cost must be 'wall' or 'cpu', got {cost!r}")
-    rows = {}
+    rows, kept = {}, [] if rounds > 0 else None
     for name, change, sub in configs:
-        _, row = measure_config(sess, L, base, change, sub, ref_b_ch, mask, max(2, repeats))
+        _, rows[name] = measure_config(sess, L, base, change, sub, ref_b_ch, mask, max(2, repeats), keep=kept)
+        r = rows[name]
+        log(f"  [{name:>42s}] set-up {r['setup_s']:5.1f} s, {r['time_s']:5.2f} s/image ({r['cpu_s']:5.2f} CPU s), "
+            f"rel RMSE {100 * r['rel_rmse']:.3f} ± {100 * r['rel_rmse_se']:.3f} %, ranks {r['core_tail_ranks'][0]}, "
+            f"{r['n_nodes']} nodes", flush=True)
+    for _ in range(rounds):
+        for r, fr in zip(rows.values(), kept):
+            c0 = time.process_time()
+            r["times_s"].append(report.fast_bands(fr, sess, L)[1])
+            r["cpu_s"] = min(r["cpu_s"], time.process_time() - c0)
+            r["time_s"] = min(r["times_s"])
+    first = next(iter(rows.values()))
+    t0 = first["time_s"] if cost == "wall" else first["cpu_s"]
+    loo0 = np.array(first["rel_rmse_leave_one_out"])
+    for name, row in rows.items():
         e, t = row["rel_rmse"], row["time_s"] if cost == "wall" else row["cpu_s"]
         row["merit_per_s"] = 1.0 / (e * e * t) if e > 0 else float("inf")
         row["speedup_per_image"] = fit["s_per_spp"] * (fit["c"] / e) ** 2 / row["time_s"] if e > 0 else float("inf")
-        first = next(iter(rows.values()), row)
-        t0 = first["time_s"] if cost == "wall" else first["cpu_s"]
-        loo0, loo = np.array(first["rel_rmse_leave_one_out"]), np.array(row["rel_rmse_leave_one_out"])
         row["merit_vs_first"] = first["rel_rmse"] ** 2 * t0 / (e * e * t)
-        row["merit_vs_first_se"] = jackknife_se(loo0 ** 2 / loo ** 2) * t0 / t
-        rows[name] = row
-        log(f"  [{name:>42s}] set-up {row['setup_s']:5.1f} s, {row['time_s']:5.2f} s/image ({row['cpu_s']:5.2f} "
-            f"CPU s), rel RMSE {100 * e:.3f} ± {100 * row['rel_rmse_se']:.3f} %, ranks {row['core_tail_ranks'][0]}, "
-            f"{row['n_nodes']} nodes: 1/(err² t) = {row['merit_vs_first']:.2f} ± {row['merit_vs_first_se']:.2f} x the "
-            f"first ({cost} time), speed-up {row['speedup_per_image']:.0f}x (wall)", flush=True)
+        row["merit_vs_first_se"] = jackknife_se(loo0 ** 2 / np.array(row["rel_rmse_leave_one_out"]) ** 2) * t0 / t
+        log(f"  [{name:>42s}] {row['time_s']:5.2f} s/image ({row['cpu_s']:5.2f} CPU s), rel RMSE "
+            f"{100 * row['rel_rmse']:.3f} %: 1/(err² t) = {row['merit_vs_first']:.2f} ± {row['merit_vs_first_se']:.2f} "
+            f"x the first ({cost} time), speed-up {row['speedup_per_image']:.0f}x (wall)", flush=True)
     best = max(rows, key=lambda k: rows[k]["merit_per_s"])
-    return {"configs": rows, "best": best, "trace_fit": fit, "cost": cost}
+    return {"configs": rows, "best": best, "trace_fit": fit, "cost": cost, "rounds": rounds}
 
 
 def main(argv=None) -> dict:
@@ -268,6 +282,8 @@ def main(argv=None) -> dict:
                     help="a JSON file of [name, FastSettings changes, sub-wavelengths or null] rows to sweep instead")
     ap.add_argument("--sweep-cost", choices=("wall", "cpu"), default="wall",
                     help="the time in the sweep's figure of merit: wall clock (idle machine) or CPU seconds (shared)")
+    ap.add_argument("--sweep-rounds", type=int, default=0,
+                    help="after building all the sweep's renderers, time them in turn for this many rounds")
     ap.add_argument("--sweep-out", default=str(Path(__file__).parent / "results" / "fast_sweep.json"))
     ap.add_argument("--ref-cache", action=argparse.BooleanOptionalAction, default=False,
                     help="keep the reference trace in the temporary folder and reuse it (sweeps on one reference)")
@@ -385,7 +401,8 @@ def main(argv=None) -> dict:
             print("  sweep (the same reference; figure of merit 1/(err² t), the trace's time going as err⁻²):",
                   flush=True)
             sw = sweep(sess, L, base, report.to_channels(sess, ref_run.batches), masks["all"],
-                       rec["trace_fit"], configs=configs, repeats=args.repeats, cost=args.sweep_cost)
+                       rec["trace_fit"], configs=configs, repeats=args.repeats, cost=args.sweep_cost,
+                       rounds=args.sweep_rounds)
             sw.update(defines=defines, ref_spp=args.ref_spp, image=img, load_average_start=list(load_start),
                       load_average_end=list(os.getloadavg()), total_time_s=time.perf_counter() - t_all)
             write_json(args.sweep_out, sw)

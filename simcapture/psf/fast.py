@@ -3,9 +3,10 @@ r"""Fast image formation (``--method fast``): display radiance -> film irradianc
 Outline (per band ``b``)
 ------------------------
 1. **PSF map** (:func:`simcapture.psf.maps.compute_psf_map`): PSFs traced at ``n_rings`` display
-   heights whose reference points land on film radii (equally spaced, or crowded outwards by ``ring_power``) from the axis to where the display's
-   image ends (its corner, or the padded film's corner if the display overfills the film); a cheap
-   pilot trace (1024 rays per field) gives the distortion that places them. The film grid is padded
+   heights whose reference points land on film radii (equally spaced, or crowded outwards by
+   ``ring_power``) from the axis to where the display's image ends (its corner, or the padded film's
+   corner if the display overfills the film); a cheap pilot trace (1024 rays per field) gives the
+   distortion that places them. The film grid is padded
    (by up to the kernel half-width) only where the display's image reaches beyond the film.
 2. **Source on the film grid**: every (padded) film pixel centre ``x_f`` is mapped back through the
    traced distortion to the display, ``x_d = g⁻¹(|x_f|) x_f/|x_f|`` (same azimuth: the read-out is
@@ -186,7 +187,9 @@ class FastSettings:
         0.746 % rel. RMSE at 10 / 14 / 20 rings, at the same time per image (apply cost does not depend on the
         nodes there); 20 rings' core node kernels (1204 nodes) would exceed ``LowRankSVPSF.NODE_KERNEL_BYTES``.
     ring_power : ring ``i`` of ``n`` lies at film radius ``r_max (i / (n - 1))**ring_power`` (1: equally spaced;
-        below 1 the rings crowd outwards, where the PSF changes fastest and most pixels lie).
+        below 1 the rings crowd outwards, where most pixels lie). Measured (10 rings, core 18, the sweep above):
+        0.999 / 0.813 / 0.855 / 0.828 % at powers 0.5 / 0.7 / 1 / 1.4: not monotonic (where the rings fall on the
+        zone hand-overs of the Fresnel PSF matters more than the spacing law), so the default stays 1.
     arc_spacing_px : largest arc between nodes on a ring (default: the ring spacing).
     rays_per_psf : rays per traced PSF and band.
     support_energy : fraction of each PSF's energy the kernel support must hold (adaptive support).
