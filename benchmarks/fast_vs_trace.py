@@ -32,12 +32,11 @@ fast-vs-fast difference carries no trace noise.
 - ``psf_ray_noise``: the default with another PSF-map seed: ``D / sqrt(2)`` is the Monte Carlo noise of a
   ``rays_per_psf`` map; ``rays x4`` (same seed stream, 4x rays) checks its ``1/sqrt(rays)`` scaling.
 - ``eigen_truncation``: the same map with ``max_rank`` 192 / ``tail_max_rank`` 48 / ``rank_tol`` 1e-4.
-- ``core_tail_split``: the same map with twice the full-resolution core (``core_half_px`` 36, the default 18): the tail's binning
-  moves out by 18 px. (``tail_factor`` 1 is no test: the binning factor is at least ``ceil(half / tail_max_half)``,
+- ``core_tail_split``: the same map with twice the full-resolution core (``core_half_px`` 36, the default 18): the
+  tail's binning moves out by 18 px. (``tail_factor`` 1 is no test: the binning factor is at least ``ceil(half / tail_max_half)``,
   11 for this scene's 866-px supersampled half-width, and an unsplit 1733-px kernel bank would need ~3 GB a band.)
-- ``field_interpolation``: 20 rings (the default has 14: the difference is about half, ``1 - (14/20)²``, of the
-  default's interpolation error if that goes as the ring spacing squared; it was 2x the rings while the default had
-  10); ``band_interpolation``: 8 sub-wavelengths per band instead of 4. Both trace other PSFs, so their difference holds two maps' ray noise: ``2 sigma^2`` is subtracted.
+- ``field_interpolation``: 2x the rings (``n_rings`` 20); ``band_interpolation``: 8 sub-wavelengths per band
+  instead of 4. Both trace other PSFs, so their difference holds two maps' ray noise: ``2 sigma^2`` is subtracted.
 - ``pixel_integral``: ``supersample`` 3 instead of 2 (the display integrated over 9 cells per film pixel): what
   the default's box-filtered source (``source_filter="box"``, :mod:`simcapture.psf.pixel_source`) leaves;
   ``pixel_integral_point_source``: the same step with the former point-sampled source (``"point"``, both
@@ -182,9 +181,11 @@ def decompose(sess, L, E_default, ref_ch, ref_b_ch, mask, log=print, base: FastS
     for name, change, sub in variants:
         ch, rows[name] = measure_config(sess, L, base, change, sub, ref_b_ch, mask, repeats)
         chans[name] = ch
-        rows[name]["diff_to_default"] = rel_diff(ch, ch0, ref_ch, mask)
-        log(f"  [{name:>18s}] set-up {t_setup:6.1f} s, {t_img:5.2f} s/image: differs from the default by "
-            f"{100 * rows[name]['diff_to_default']:.3f} %; vs reference {100 * e:.3f} ± {100 * se:.3f} %", flush=True)
+        r = rows[name]
+        r["diff_to_default"] = rel_diff(ch, ch0, ref_ch, mask)
+        log(f"  [{name:>18s}] set-up {r['setup_s']:6.1f} s, {r['time_s']:5.2f} s/image: differs from the default by "
+            f"{100 * r['diff_to_default']:.3f} %; vs reference {100 * r['rel_rmse']:.3f} ± {100 * r['rel_rmse_se']:.3f} %",
+            flush=True)
     sig = rows["seed 1"]["diff_to_default"] / np.sqrt(2)
     d4 = rows["rays x4"]["diff_to_default"]
 

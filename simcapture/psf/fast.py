@@ -182,10 +182,12 @@ class FastSettings:
 
     Attributes
     ----------
-    n_rings : traced fields / interpolation rings from the axis to the padded film corner (>= 2). 14 (was 10):
+    n_rings : traced fields / interpolation rings from the axis to the padded film corner (>= 2).
         ``benchmarks/fast_vs_trace.py --sweep`` (180x120, 4 bands, 3 mm folded lens, core 18) measured 0.855 / 0.771 /
-        0.746 % rel. RMSE at 10 / 14 / 20 rings, at the same time per image (apply cost does not depend on the
-        nodes there); 20 rings' core node kernels (1204 nodes) would exceed ``LowRankSVPSF.NODE_KERNEL_BYTES``.
+        0.746 % rel. RMSE at 10 / 14 / 20 rings (288 / 579 / 1204 nodes) at the same time per image there; the gain
+        is the azimuthal nodes' (14 rings at 243 nodes: 0.851 %). The default stays 10: the nodes set the memory of
+        the full-resolution tail tiers applied node by node (6000x4000: 440 kB a node and band, float32), 579 would
+        no longer fit ``tail_exact_mb`` or :data:`TAIL_EXACT_SHARE` of an 8 GB budget.
     ring_power : ring ``i`` of ``n`` lies at film radius ``r_max (i / (n - 1))**ring_power`` (1: equally spaced;
         below 1 the rings crowd outwards, where most pixels lie). Measured (10 rings, core 18, the sweep above):
         0.999 / 0.813 / 0.855 / 0.828 % at powers 0.5 / 0.7 / 1 / 1.4: not monotonic (where the rings fall on the
@@ -241,7 +243,7 @@ class FastSettings:
         their inputs and of the tracing code); ``None``: no cache.
     """
 
-    n_rings: int = 14
+    n_rings: int = 10
     ring_power: float = 1.0
     arc_spacing_px: float | None = None
     rays_per_psf: int = 32768
