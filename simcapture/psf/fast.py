@@ -212,7 +212,8 @@ class FastSettings:
     core_half_px : half-width of the PSF core applied at full resolution (film px; the rest, the tail, is
         applied on a grid binned ``tail_factor`` x ``tail_factor``; see
         :class:`~simcapture.psf.svconv.SplitSVPSF`). 18 (was 12): the same sweep measured 0.955 / 0.908 / 0.855 /
-        0.877 / 0.877 % at 12 / 15 / 18 / 24 / 36 px (10 rings), the time per image within the load's noise (~5 %).
+        0.877 / 0.877 % at 12 / 15 / 18 / 24 / 36 px (10 rings; 24 and 36: ``results/fast_sweep_core_tail.log.txt``),
+        at 0-7 % more time per image (timed in turn at load ~9: 0.92 vs 0.86 CPU s, 2.65 vs 2.79 s wall).
     tail_factor : odd binning factor of the tail grid (1: no split).
     tail_max_rank : cap on the tail's eigen-PSFs (None: ``max_rank``).
     tail_exact_mb : memory (MB = 1e6 bytes, per band, float32) for tail tiers applied node by node, without
