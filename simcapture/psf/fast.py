@@ -213,7 +213,8 @@ class FastSettings:
         applied on a grid binned ``tail_factor`` x ``tail_factor``; see
         :class:`~simcapture.psf.svconv.SplitSVPSF`). 18 (was 12): the same sweep measured 0.955 / 0.908 / 0.855 /
         0.877 / 0.877 % at 12 / 15 / 18 / 24 / 36 px (10 rings; 24 and 36: ``results/fast_sweep_core_tail.log.txt``),
-        at 0-7 % more time per image (timed in turn at load ~9: 0.92 vs 0.86 CPU s, 2.65 vs 2.79 s wall).
+        at 7-27 % more time per image (CPU s, timed in turn: astronaut 0.92 vs 0.86 at load ~9, coffee 0.89 vs 0.70 at
+        load ~4, 0.682 vs 0.763 %): ``1 / (err² t)`` 1.17x and 1.01x, never worse; the core/tail term halves.
     tail_factor : odd binning factor of the tail grid (1: no split).
     tail_max_rank : cap on the tail's eigen-PSFs (None: ``max_rank``).
     tail_exact_mb : memory (MB = 1e6 bytes, per band, float32) for tail tiers applied node by node, without
