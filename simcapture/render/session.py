@@ -205,12 +205,44 @@ class _Display(NamedTuple):
     angular: np.ndarray | None = None
     lin_gt: np.ndarray | None = None
 
-    def band_texture(self, b: int) -> np.ndarray:
-        """The emitter's radiance of band ``b`` ``(H, W)``: ``black_b a_k + Σ_c lin_c a_c P_b,c``."""
+    def emission(self) -> np.ndarray:
+        """The drive as the emitter sends it towards the lens, ``lin_c a_c`` ``(H, W, 3)`` float32 (``lin`` itself when
+        Lambertian): the band-independent part of :meth:`band_texture`, to compute once for all bands."""
+        return self.lin if self.angular is None else self.lin * self.angular[..., :3]
+
+    def band_texture(self, b: int, emission: np.ndarray | None = None) -> np.ndarray:
+        """The emitter's radiance of band ``b`` ``(H, W)``: ``black_b a_k + Σ_c lin_c a_c P_b,c``.
+
+        ``emission``: :meth:`emission`, when the caller holds it for several bands (the same numbers)."""
         if self.angular is None:
             return self.black[b] + self.lin @ self.P[b]
-        a = self.angular
-        return self.black[b] * a[..., 3] + (self.lin * a[..., :3]) @ self.P[b]
+        emit = self.emission() if emission is None else emission
+        return self.black[b] * self.angular[..., 3] + emit @ self.P[b]
+
+    def band_textures(self) -> list:
+        """Every band's :meth:`band_texture` as float32, each computed only when it is read (``np.asarray``) and
+        not kept: one band's texture in memory at a time, not all ``B`` (0.75 GB for 9 bands of the sub-pixel
+        texture at 6000x4000). The emission is computed once for all of them."""
+        emit = self.emission()
+        return [_BandTexture(self, b, emit) for b in range(len(self.P))]
+
+
+class _BandTexture:
+    """One band's display radiance ``(H, W)`` float32, made on demand by ``np.asarray`` (the array protocol:
+    ``shape``, ``ndim``, ``dtype`` and ``__array__``) from the display stage, without keeping it."""
+
+    def __init__(self, disp: "_Display", b: int, emission: np.ndarray):
+        self._disp, self._b, self._emit = disp, b, emission
+        self.shape = emission.shape[:2]
+        self.ndim = 2
+        self.dtype = np.dtype(np.float32)
+
+    def __array__(self, dtype=None, copy=None):
+        a = np.asarray(self._disp.band_texture(self._b, self._emit), np.float32)
+        return a if dtype is None else a.astype(dtype, copy=False)
+
+    def __len__(self):
+        return self.shape[0]
 
 
 def _peak_rss_bytes() -> int:
@@ -613,8 +645,9 @@ class CaptureSession:
         if disp is None:
             raise ParameterError("--method fast renders a display image; this scene has no display")
         B = len(self.bands)
-        # the display's band textures (angular emission and sub-pixels included: _Display.band_texture), float32
-        Lb = [np.asarray(disp.band_texture(b), np.float32) for b in range(B)]
+        # the display's band textures (angular emission and sub-pixels included: _Display.band_texture), float32,
+        # each made when render_bands reads it (one band in memory at a time)
+        Lb = disp.band_textures()
         E, info = self._fast_renderer().render_bands(Lb, self.panel_geometry(), background_radiance=0.0,
                                                      dtype=np.float32)
         del Lb
@@ -658,11 +691,12 @@ class CaptureSession:
         control = np.zeros((2, H, W)) if (p.dispersion == "band" and self.scene.per_sample_dispersion
                                           and self.plan.lens_mode == "mesh") else None
         per_band = []
+        emit = disp.emission() if disp is not None else None
         for b in range(B):
             tb = time.perf_counter()
             lam = float(self.bands.center_nm[b])
             if disp is not None:
-                self.scene.set_display(disp.band_texture(b))
+                self.scene.set_display(disp.band_texture(b, emit))
             imgs = np.zeros((K, H, W), np.float32)
             for j in range(K):
                 if bar:

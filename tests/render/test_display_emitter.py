@@ -92,3 +92,25 @@ def test_subpixels_auto_stays_off_for_coarse_film(small_panel):
                                           "resolution": "12x8", "spp": "2", "bands": "450:660:3"})
     d = s.subpixel_decision()
     assert not d["resolved"] and d["film_pixel_um"] > 2 * d["panel_pixel_image_um"]
+
+
+def test_band_textures_are_the_band_radiance_made_on_demand():
+    """The fast path's lazy band textures (one band in memory at a time) are the same float32 numbers as the
+    display stage's radiance ``black_b a_k + Σ_c lin_c a_c P_b,c`` written out, for the angular (ips) and the
+    Lambertian emitter."""
+    s = CaptureSession("scenes/lcd.xml", {"lens": "ideal", "resolution": "24x16", "film_width": "20",
+                                          "bands": "450:660:3"})
+    rng = np.random.default_rng(3)
+    disp = s._display_stage(rng.integers(0, 256, (40, 60, 3), dtype=np.uint8), s.params)
+    assert disp.angular is not None
+    for d in (disp, disp._replace(angular=None)):
+        a = d.angular if d.angular is not None else np.ones(d.lin.shape[:2] + (4,), np.float32)
+        lazy = d.band_textures()
+        assert len(lazy) == len(s.bands) == len(d.P)
+        for b, t in enumerate(lazy):
+            assert t.ndim == 2 and t.shape == d.lin.shape[:2]
+            want = (d.black[b] * a[..., 3] + (d.lin * a[..., :3]) @ d.P[b]).astype(np.float32)
+            got = np.asarray(t)
+            assert got.dtype == np.float32 and np.array_equal(got, want)
+            assert np.array_equal(np.asarray(t, dtype=np.float64), want.astype(np.float64))
+        assert not np.array_equal(np.asarray(lazy[0]), np.asarray(lazy[-1]))   # the bands differ: P_b is used
