@@ -6,7 +6,9 @@ with :func:`os.replace`, which is atomic on POSIX file systems. A crash, ``kill 
 either the old file or the new one, never a half-written file under the final name. Temporary files
 carry the suffix ``.partial`` so that a cleanup (e.g. the dataset job's resume) can find leftovers.
 
-EXR files are written with the OpenEXR package (float32, ZIP compression); PNGs with imageio (scikit-image's I/O backend).
+EXR files are written with the OpenEXR package (float32, ZIP compression unless another lossless codec of
+:data:`EXR_COMPRESSIONS` is asked for); PNGs with imageio (scikit-image's I/O backend, Pillow's zlib at the level asked
+for, :data:`PNG_COMPRESS_LEVEL` by default).
 """
 
 from __future__ import annotations
@@ -36,6 +38,12 @@ __all__ = [
 ]
 
 PARTIAL_SUFFIX = ".partial"
+#: OpenEXR's lossless codecs by name (``write_exr(compression=)``): zip = zlib on 16-line blocks (the default),
+#: zips = on single lines, piz = wavelet + Huffman, rle = run lengths, none
+EXR_COMPRESSIONS = ("zip", "zips", "piz", "rle", "none")
+#: default zlib level of :func:`write_png`. Measured on a 6000x4000 8-bit capture preview (one core, loaded machine):
+#: level 1 2.9 s / 40.3 MB, 3 4.2 s / 39.3 MB, 6 (Pillow's default) 14.3 s / 34.3 MB: 1 is ~5x faster for 17 % more
+PNG_COMPRESS_LEVEL = 1
 
 
 class OutputError(OSError):
@@ -127,7 +135,7 @@ def _channel_dict(data: np.ndarray | Mapping[str, np.ndarray]) -> dict[str, np.n
 
 
 def write_exr(path: str | os.PathLike, data: np.ndarray | Mapping[str, np.ndarray],
-              header: Mapping[str, str] | None = None) -> Path:
+              header: Mapping[str, str] | None = None, *, compression: str = "zip") -> Path:
     """Write float32 channels to an OpenEXR file atomically.
 
     Parameters
@@ -137,11 +145,16 @@ def write_exr(path: str | os.PathLike, data: np.ndarray | Mapping[str, np.ndarra
         of channel name -> ``(H, W)`` array.
     header
         Extra string attributes stored in the EXR header (e.g. units).
+    compression
+        One of :data:`EXR_COMPRESSIONS` (all lossless: the same pixels read back).
     """
     import OpenEXR
 
+    if compression not in EXR_COMPRESSIONS:
+        raise ValueError(f"write_exr: compression {compression!r} is not one of {', '.join(EXR_COMPRESSIONS)}")
     channels = _channel_dict(data)
-    hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    codec = "NO" if compression == "none" else compression.upper()
+    hdr = {"compression": getattr(OpenEXR, f"{codec}_COMPRESSION"), "type": OpenEXR.scanlineimage}
     for k, v in (header or {}).items():
         hdr[str(k)] = str(v)
     path = Path(path)
@@ -184,14 +197,17 @@ def to_uint8(image) -> np.ndarray:
     return img
 
 
-def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
-    """Write an image with values in [0, 1] (float) or uint8/uint16 as PNG, atomically."""
+def write_png(path: str | os.PathLike, image: np.ndarray, *, compress_level: int = PNG_COMPRESS_LEVEL) -> Path:
+    """Write an image with values in [0, 1] (float) or uint8/uint16 as PNG, atomically; ``compress_level``: zlib
+    0-9 (lossless at every level; :data:`PNG_COMPRESS_LEVEL`)."""
     import imageio.v3 as iio  # scikit-image's own image I/O backend
 
+    if not (isinstance(compress_level, (int, np.integer)) and 0 <= compress_level <= 9):
+        raise ValueError(f"write_png: compress_level {compress_level!r} must be an integer 0-9")
     img = to_uint8(image)
     path = Path(path)
     with atomic_path(path) as tmp:
-        iio.imwrite(str(tmp), img, extension=".png")
+        iio.imwrite(str(tmp), img, extension=".png", compress_level=int(compress_level))
     return path
 
 

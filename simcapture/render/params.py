@@ -61,6 +61,11 @@ dispersion                   ``continuous`` (default: every sample refracts at i
                              band) or ``band`` (one IOR per band, at its centre: for comparison)
 psf_model                    PSFs of ``--method fast``: ``geometric`` (default, ray hits) or ``wave``
                              (wave-optics PSFs, :mod:`simcapture.psf.wave`: diffraction, zone steps)
+png_compression              zlib level 0-9 of the preview PNGs (``capture.png``, ``gt.png``; lossless at every
+                             level): 1 (default) encodes a 6000x4000 preview ~5x faster than Pillow's 6 for
+                             ~17 % larger files (measured, ``simcapture.io.write_png``)
+exr_compression              lossless compression of the EXR files: ``zip`` (default, 16-line zlib blocks), ``zips``
+                             (1-line blocks), ``piz`` (wavelet), ``rle`` or ``none`` (``simcapture.io.EXR_COMPRESSIONS``)
 ================== ========= ====================================================================
 """
 
@@ -73,6 +78,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
+
+from simcapture.io import EXR_COMPRESSIONS
 
 __all__ = ["ParameterError", "CaptureParams", "PARAMETERS", "read_defaults", "resolve_params", "parse_defines",
            "scene_parameter_names"]
@@ -191,6 +198,8 @@ class CaptureParams:
     memory_gb: float | None = None
     psf_cache: str = "auto"
     fast_supersample: int = 2
+    png_compression: int = 1
+    exr_compression: str = "zip"
     raw: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
 
     @property
@@ -243,6 +252,13 @@ COLOUR_SPACES = ("srgb_linear", "adobe_rgb_linear", "camera_rgb")
 FOCUS_CRITERIA = ("auto", "scale", "field_peak", "peak", "rms", "paraxial")
 
 
+def _png_level(name, v) -> int:
+    x = _int(name, v, minimum=0)
+    if x > 9:
+        raise ParameterError(f"parameter {name!r} = {v!r} must be a zlib level 0-9")
+    return x
+
+
 # name in the scene file -> (field, converter)
 def _spp(n, v):
     return _int(n, v, minimum=1)
@@ -284,6 +300,8 @@ PARAMETERS = {
     "psf_cache": ("psf_cache", lambda n, v: str(v).strip() or "auto"),
     "memory_gb": ("memory_gb", lambda n, v: None if str(v) == "auto" else _float(n, v, positive=True)),
     "fast_supersample": ("fast_supersample", lambda n, v: _int(n, v, minimum=1)),
+    "png_compression": ("png_compression", lambda n, v: _png_level(n, v)),
+    "exr_compression": ("exr_compression", lambda n, v: _choice(n, v, EXR_COMPRESSIONS)),
 }
 
 

@@ -872,7 +872,8 @@ class CaptureSession:
         """The data files (atomic; ``bands.exr`` when ``E`` is given); returns ``(files, preview_scale)``.
 
         The files are independent, so they are written by a thread pool of one thread per usable core (zlib in
-        OpenEXR and Pillow and numpy's ufuncs release the GIL): the same bytes as one after the other."""
+        OpenEXR and Pillow and numpy's ufuncs release the GIL): the same bytes as one after the other. The EXRs'
+        codec is ``exr_compression``, the PNGs' zlib level ``png_compression`` (both lossless)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from simcapture import io
@@ -883,18 +884,20 @@ class CaptureSession:
         scale = _PREVIEW_LEVEL / scale if scale > 0 else 1.0
         hdr = {"simcapture": "capture", "units": "raw DN (black 512, white 16383)"}
         space = _COLOUR_SPACE_NAMES[output]
+        exr = {"compression": self.params.exr_compression}
+        png = {"compress_level": self.params.png_compression}
         jobs = {   # name -> writer; the previews are encoded inside their job (uint8, by strips)
-            "capture_raw.exr": lambda: io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr),
+            "capture_raw.exr": lambda: io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr, **exr),
             "capture_rgb.exr": lambda: io.write_exr(out / "capture_rgb.exr", rgb,
-                                                    header={"units": f"{space}, 1 = raw white level before WB"}),
+                                                    header={"units": f"{space}, 1 = raw white level before WB"}, **exr),
             "gt_rgb.exr": lambda: io.write_exr(out / "gt_rgb.exr", gt_rgb,
-                                               header={"units": f"{space}, same scale as capture_rgb"}),
-            "capture.png": lambda: io.write_png(out / "capture.png", srgb_preview(rgb, scale)),
-            "gt.png": lambda: io.write_png(out / "gt.png", srgb_preview(gt_rgb, scale)),
+                                               header={"units": f"{space}, same scale as capture_rgb"}, **exr),
+            "capture.png": lambda: io.write_png(out / "capture.png", srgb_preview(rgb, scale), **png),
+            "gt.png": lambda: io.write_png(out / "gt.png", srgb_preview(gt_rgb, scale), **png),
         }
         if E is not None:
             chans = {f"E_{c:.1f}nm": E[b] for b, c in enumerate(self.bands.center_nm)}   # write_exr: float32
-            jobs["bands.exr"] = lambda: io.write_exr(out / "bands.exr", chans,
+            jobs["bands.exr"] = lambda: io.write_exr(out / "bands.exr", chans, **exr,
                                                      header={"units": "film irradiance W m^-2 nm^-1 (band average)"})
         with ThreadPoolExecutor(max_workers=min(default_workers(), len(jobs))) as pool:
             running = {name: pool.submit(job) for name, job in jobs.items()}

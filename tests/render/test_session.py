@@ -221,6 +221,8 @@ def _cli(capsys, *args):
     (["-D", "=8"], "empty parameter name"),
     (["-D", " =8"], "empty parameter name"),
     (["--method", "fast", "-D", "spp=0"], "'spp'"),
+    (["-D", "png_compression=10"], "'png_compression' = '10' must be a zlib level 0-9"),
+    (["-D", "exr_compression=lzma"], "'exr_compression' = 'lzma' is not one of zip, zips, piz, rle, none"),
 ])
 def test_cli_one_line_errors(capsys, mono_variant, tmp_path, args, match):
     out = tmp_path / "out"
