@@ -27,6 +27,7 @@ Steps of :func:`run_isp` (raw DN ``(H, W)`` -> linear RGB ``(H, W, 3)``):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -344,14 +345,66 @@ def process_raw(raw_dn, sensor: SensorConfig, isp: IspConfig = IspConfig(), *, b
 
 def srgb_preview(linear, scale: float = 1.0, *, strip_rows: int | None = None) -> np.ndarray:
     """8-bit sRGB preview ``(H, W, 3)`` uint8 of ``linear * scale``, strip by strip (:func:`srgb_encode` then
-    :func:`simcapture.io.to_uint8`: the same bytes as ``write_png(srgb_encode(linear * scale))``)."""
+    :func:`simcapture.io.to_uint8`: the same bytes as ``write_png(srgb_encode(linear * scale))``).
+
+    Where ``linear * scale`` is float32 (a float32 image, a Python float scale) the bytes come from the exact
+    float32 decision table of :func:`_srgb_u8_table` (a lookup and one comparison per value, ~4x faster than
+    the float64 encoding); other dtypes are encoded as written."""
     from simcapture.io import to_uint8
 
     a = np.asarray(linear)
     out = np.empty(a.shape, np.uint8)
     step = _isp_step(strip_rows, a.shape[0])
     for r0 in range(0, a.shape[0], step):
-        out[r0:r0 + step] = to_uint8(srgb_encode(a[r0:r0 + step] * scale))
+        x = a[r0:r0 + step] * scale
+        out[r0:r0 + step] = _srgb_u8_float32(x) if x.dtype == np.float32 else to_uint8(srgb_encode(x))
+    return out
+
+
+#: float32 bits dropped to index :func:`_srgb_u8_table`'s buckets (2^15 values each: 8 mantissa bits kept)
+_U8_BUCKET_SHIFT = 15
+
+
+@functools.lru_cache(maxsize=1)
+def _srgb_u8_table() -> tuple[np.ndarray, np.ndarray]:
+    """The exact float32 form of ``to_uint8(srgb_encode(v))``: per bucket of float32 values in [0, 1] (the bits
+    ``>> _U8_BUCKET_SHIFT``) the byte of its first value ``base`` and the smallest float32 ``thr`` that takes the
+    next byte (+inf when none does in the bucket), so ``byte(v) = base[i] + (v >= thr[i])``.
+
+    The thresholds are found by bisection on the float32 bit patterns (ordered like the values for v >= 0) of
+    the encoding itself, which is non-decreasing; the table checks that no bucket spans two of them (the
+    sRGB curve's steps are >= 0.9 % apart in linear light, a bucket <= 0.8 % wide)."""
+    from simcapture.io import to_uint8
+
+    def byte(bits):
+        return to_uint8(srgb_encode(np.asarray(bits, np.uint32).view(np.float32))).astype(np.int64)
+
+    one = int(np.float32(1.0).view(np.uint32))
+    k = np.arange(1, 256)
+    lo, hi = np.zeros(255, np.int64), np.full(255, one, np.int64)       # byte(hi) >= k; find the least such bits
+    while np.any(lo < hi):
+        mid = (lo + hi) // 2
+        ok = byte(mid) >= k
+        hi, lo = np.where(ok, mid, hi), np.where(ok, lo, mid + 1)
+    first = np.arange((one >> _U8_BUCKET_SHIFT) + 1, dtype=np.int64) << _U8_BUCKET_SHIFT
+    base = byte(first)
+    last = np.minimum(first + (1 << _U8_BUCKET_SHIFT) - 1, one)
+    if np.any(byte(last) - base > 1):
+        raise AssertionError("_srgb_u8_table: a bucket spans two sRGB byte steps")
+    thr_bits = np.where(base < 255, hi[np.minimum(base, 254)], 0)
+    thr = np.where(base < 255, thr_bits.astype(np.uint32).view(np.float32), np.float32(np.inf)).astype(np.float32)
+    return base.astype(np.uint8), thr
+
+
+def _srgb_u8_float32(x: np.ndarray) -> np.ndarray:
+    """``to_uint8(srgb_encode(x))`` of a float32 array, by :func:`_srgb_u8_table` (bit-identical)."""
+    base, thr = _srgb_u8_table()
+    v = np.nan_to_num(np.array(x, np.float32), copy=False, nan=0.0, posinf=1.0, neginf=0.0)
+    np.clip(v, 0.0, 1.0, out=v)
+    v += np.float32(0.0)                                   # -0.0 -> +0.0 (its sign bit would index past the table)
+    i = v.view(np.uint32) >> _U8_BUCKET_SHIFT
+    out = base[i]
+    out += v >= thr[i]
     return out
 
 

@@ -886,14 +886,17 @@ class CaptureSession:
         space = _COLOUR_SPACE_NAMES[output]
         exr = {"compression": self.params.exr_compression}
         png = {"compress_level": self.params.png_compression}
-        jobs = {   # name -> writer; the previews are encoded inside their job (uint8, by strips)
-            "capture_raw.exr": lambda: io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr, **exr),
+        # name -> writer, the longest first (the pool's threads then finish together; measured at 6000x4000:
+        # the noisy capture_rgb.exr's zlib ~4.6 s, a preview ~3 s, gt_rgb.exr ~2 s, the raw ~1 s);
+        # the previews are encoded inside their job (uint8, by strips)
+        jobs = {
             "capture_rgb.exr": lambda: io.write_exr(out / "capture_rgb.exr", rgb,
                                                     header={"units": f"{space}, 1 = raw white level before WB"}, **exr),
-            "gt_rgb.exr": lambda: io.write_exr(out / "gt_rgb.exr", gt_rgb,
-                                               header={"units": f"{space}, same scale as capture_rgb"}, **exr),
             "capture.png": lambda: io.write_png(out / "capture.png", srgb_preview(rgb, scale), **png),
             "gt.png": lambda: io.write_png(out / "gt.png", srgb_preview(gt_rgb, scale), **png),
+            "gt_rgb.exr": lambda: io.write_exr(out / "gt_rgb.exr", gt_rgb,
+                                               header={"units": f"{space}, same scale as capture_rgb"}, **exr),
+            "capture_raw.exr": lambda: io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr, **exr),
         }
         if E is not None:
             chans = {f"E_{c:.1f}nm": E[b] for b, c in enumerate(self.bands.center_nm)}   # write_exr: float32

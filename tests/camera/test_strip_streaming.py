@@ -108,3 +108,26 @@ def test_colour_matrix_in_place_and_preview_by_strips(tmp_path):
     io.write_exr(tmp_path / "c.exr", rgb)
     back = io.read_exr(tmp_path / "c.exr")
     np.testing.assert_array_equal(back["RGB"], rgb)
+
+
+def test_float32_preview_table_is_the_srgb_encoding_bit_for_bit():
+    """The float32 preview's decision table gives the bytes of ``to_uint8(srgb_encode(v))``: at every one of the
+    255 byte thresholds and the float32 just below it, on 2 M random float32 bit patterns in [0, 1], and for
+    NaN, ±inf, -0, negatives and values > 1 (an exhaustive run over all 1.07e9 float32 in [0, 1] also matched)."""
+    from simcapture.camera.isp import _srgb_u8_float32, _srgb_u8_table
+
+    base, thr = _srgb_u8_table()
+    t = np.unique(thr[np.isfinite(thr)])
+    assert len(t) == 255 and base[0] == 0 and base[-1] == 255      # one threshold per byte step 1..255
+    below = np.nextafter(t, np.float32(0))
+    one = int(np.float32(1.0).view(np.uint32))
+    rnd = np.random.default_rng(5).integers(0, one + 1, 2_000_000).astype(np.uint32).view(np.float32)
+    special = np.array([np.nan, np.inf, -np.inf, -0.0, -1e-30, -3.0, 1.0, 1.0000001, 7.0, 1e-45], np.float32)
+    v = np.concatenate([t, below, rnd, special]).astype(np.float32)
+    want = io.to_uint8(srgb_encode(v))
+    assert np.array_equal(_srgb_u8_float32(v), want)
+    assert np.array_equal(want[:255], np.arange(1, 256)) and np.array_equal(want[255:510], np.arange(0, 255))
+    # srgb_preview takes the table for a float32 image (Python float scale) and the float64 path otherwise
+    img = v[:600].reshape(20, 10, 3)
+    assert np.array_equal(srgb_preview(img, 0.7), io.to_uint8(srgb_encode(img * 0.7)))
+    assert np.array_equal(srgb_preview(img.astype(np.float64), 0.7), io.to_uint8(srgb_encode(img.astype(np.float64) * 0.7)))
