@@ -800,12 +800,17 @@ class CaptureSession:
         M = (per_w_nm[:, None] * np.asarray(qe, float)).T @ E_gt.mix                          # (3, C)
         scale = cfg.conversion_gain_dn_per_e / (cfg.white_level_dn - cfg.black_level_dn)
         norm = np.empty(E_gt.basis.shape[1:] + (3,), np.float32)
-        for k in range(3):
-            acc = np.zeros(E_gt.basis.shape[1:])
-            for c in range(E_gt.basis.shape[0]):
-                acc += M[k, c] * E_gt.basis[c]
-            norm[..., k] = acc * scale
-        norm *= np.asarray(isp_info["wb_gains"], np.float32)[None, None, :]
+        wb = np.asarray(isp_info["wb_gains"], np.float32)[None, None, :]
+        h = norm.shape[0]
+        step = max(1, min(h, 2**20 // max(1, norm.shape[1])))   # rows per strip: float64 work arrays of ~1 M pixels
+        for r0 in range(0, h, step):                            # (the same per-pixel operations as whole planes)
+            basis = E_gt.basis[:, r0:r0 + step]
+            for k in range(3):
+                acc = np.zeros(basis.shape[1:])
+                for c in range(basis.shape[0]):
+                    acc += M[k, c] * basis[c]
+                norm[r0:r0 + step, :, k] = acc * scale
+            norm[r0:r0 + step] *= wb
         if isp_info["colour_matrix"] is not None:      # in place, by row strips: no float64 copy of the image
             apply_colour_matrix(norm, np.asarray(isp_info["colour_matrix"]), out=norm)
         return rgb, isp_info, norm
