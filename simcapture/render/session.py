@@ -757,7 +757,10 @@ class CaptureSession:
                 bar.set_description(f"ground truth {c + 1}/{len(basis)}, {p.gt_spp} spp")
             if img is not None:
                 self.scene.set_display(img)
-            G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2)) * self.gt_scale["ratio"]
+            img = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))   # (H, W) float64
+            for r0 in range(0, H, 256):      # scaled by row strips: no second full-resolution float64 plane
+                G[c, r0:r0 + 256] = img[r0:r0 + 256] * self.gt_scale["ratio"]
+            del img
             if bar:
                 bar.update(1)
         # the capture's flat-field level (capture/GT for a uniform display) is in G
