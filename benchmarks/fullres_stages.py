@@ -5,7 +5,8 @@
 checkout, alternating (base, this, base, this, ...), each a 6000x4000 ``--method fast`` capture of
 ``scenes/lcd.xml`` sharing one PSF cache folder (warmed first by one untimed capture of this checkout, which also
 fills the focus cache; the PSF/operator code being the same, both hit). Reports each run's ``times_s`` (session
-load, render, GT, and where the checkout records them sensor, ISP, files), wall time, kernel peak RSS
+load, render, the display stage, the fast bands, GT, and where the checkout records them sensor, ISP, files), wall
+time, kernel peak RSS
 (``os.wait4``) and the load average, and the per-stage ratio base/this of the round medians. The post-render
 stages of a baseline without per-stage times are reported as one ``post`` = total - render.
 """
@@ -25,13 +26,17 @@ from fullres import run_capture  # noqa: E402
 
 from simcapture.io import write_json  # noqa: E402
 
-STAGES = ("session_load", "render", "gt", "sensor", "isp", "files", "post", "total", "wall")
+STAGES = ("session_load", "render", "display", "fast_bands", "gt", "sensor", "isp", "files", "post", "total", "wall",
+          "peak_rss_gb")
 
 
 def _stages(r: dict) -> dict:
+    """A run's stage times (s; ``fast_bands``: the fast path's own ``render_s``) and its kernel peak RSS (GB)."""
     t = dict(r["times_s"])
     t["post"] = t["total"] - t["render"]
     t["wall"] = r["wall_s"]
+    t["fast_bands"] = r["fast"]["render_s"]
+    t["peak_rss_gb"] = r["peak_rss_bytes"] / 1e9
     return {k: t[k] for k in STAGES if k in t}
 
 

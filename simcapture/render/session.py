@@ -526,7 +526,9 @@ class CaptureSession:
         out = Path(out_dir if out_dir is not None else p.out)
         io.ensure_writable_dir(out)  # fail before rendering, not after
         cfg = dataclasses.replace(self.sensor_config, iso=p.iso, exposure_s=p.exposure_s)
+        td = time.perf_counter()
         disp = self._display_stage(image, p)
+        display_time = time.perf_counter() - td
         K = max(1, min(p.batches, p.spp))
 
         bar = self._progress_bar(K)
@@ -578,7 +580,7 @@ class CaptureSession:
         total_time = time.perf_counter() - t_start
         record = self._record(
             p, image, K, cfg, sens, switches, isp_info, per_band, rel_total, scale, out, files,
-            {"session_load": self.load_time_s, "render": render_time,
+            {"session_load": self.load_time_s, "render": render_time, "display": display_time,
              "gt": gt_time, **stage_s, "total": total_time})
         record.update(error_budget=budget, total_rel_error=budget["total_rel_error"])
         if disp is not None:
