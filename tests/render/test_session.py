@@ -137,7 +137,8 @@ def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path
     assert on_disk["params"]["exposure_s"] > 0 and on_disk["params"]["lens"] == "ideal"
     # the timings are nested intervals of one clock: bands within the render, render within the total
     t = on_disk["times_s"]
-    assert sum(b["time_s"] for b in on_disk["bands"]["per_band"]) + t["gt"] <= t["render"] <= t["total"]
+    assert sum(b["time_s"] for b in on_disk["bands"]["per_band"]) + t["gt"] + t["display"] <= t["render"] <= t["total"]
+    assert t["display"] > 0
     assert t["render"] + t["sensor"] + t["isp"] + t["files"] <= t["total"] and min(t["sensor"], t["isp"], t["files"]) > 0
     for f in ("capture_raw.exr", "capture_rgb.exr", "gt_rgb.exr", "capture.png", "gt.png"):
         assert (tmp_path / f).is_file()
