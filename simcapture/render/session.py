@@ -210,14 +210,15 @@ class _Display(NamedTuple):
         Lambertian): the band-independent part of :meth:`band_texture`, to compute once for all bands."""
         return self.lin if self.angular is None else self.lin * self.angular[..., :3]
 
-    def band_texture(self, b: int, emission: np.ndarray | None = None) -> np.ndarray:
+    def band_texture(self, b: int, emission: np.ndarray | None = None, rows: slice = slice(None)) -> np.ndarray:
         """The emitter's radiance of band ``b`` ``(H, W)``: ``black_b a_k + Σ_c lin_c a_c P_b,c``.
 
-        ``emission``: :meth:`emission`, when the caller holds it for several bands (the same numbers)."""
+        ``emission``: :meth:`emission`, when the caller holds it for several bands (the same numbers);
+        ``rows``: only those texture rows (the same numbers as those rows of the whole)."""
         if self.angular is None:
-            return self.black[b] + self.lin @ self.P[b]
-        emit = self.emission() if emission is None else emission
-        return self.black[b] * self.angular[..., 3] + emit @ self.P[b]
+            return self.black[b] + self.lin[rows] @ self.P[b]
+        emit = self.emission()[rows] if emission is None else emission[rows]
+        return self.black[b] * self.angular[rows, :, 3] + emit @ self.P[b]
 
     def band_textures(self) -> list:
         """Every band's :meth:`band_texture` as float32, each computed only when it is read (``np.asarray``) and
@@ -238,8 +239,14 @@ class _BandTexture:
         self.dtype = np.dtype(np.float32)
 
     def __array__(self, dtype=None, copy=None):
-        a = np.asarray(self._disp.band_texture(self._b, self._emit), np.float32)
-        return a if dtype is None else a.astype(dtype, copy=False)
+        """The float32 texture (as ``dtype``: exact for float64), by row strips of ~1 M texels: the float64 work
+        arrays are a strip's, not five full planes on top of the running fast path."""
+        out = np.empty(self.shape, np.float32 if dtype is None else dtype)
+        step = max(1, 2**20 // max(1, self.shape[1]))
+        for r0 in range(0, self.shape[0], step):
+            rows = slice(r0, r0 + step)
+            out[rows] = np.asarray(self._disp.band_texture(self._b, self._emit, rows), np.float32)
+        return out
 
     def __len__(self):
         return self.shape[0]
