@@ -157,11 +157,11 @@ def test_permission_error_while_writing_stops_cleanly(tmp_path, image_dir, monke
     real = io.write_png
     calls = {"n": 0}
 
-    def flaky(path, image):
+    def flaky(path, image, **kw):
         calls["n"] += 1
         if calls["n"] == 5:      # the third sample's first PNG
             raise PermissionError(errno.EACCES, "Permission denied", str(path))
-        return real(path, image)
+        return real(path, image, **kw)
 
     monkeypatch.setattr(io, "write_png", flaky)
     summary = generate(cfg, workers=1, progress=False)

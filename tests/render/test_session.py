@@ -108,13 +108,13 @@ def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, mo
     real = io.write_png
     calls = {"n": 0}
 
-    def interrupted_png(path, image):
+    def interrupted_png(path, image, **kw):
         calls["n"] += 1
         if Path(path).name == "gt.png":  # Ctrl-C while the GT preview is written (the files are written in parallel)
             with io.atomic_path(path) as tmp:
                 tmp.write_bytes(b"half a png")
                 raise KeyboardInterrupt
-        return real(path, image)
+        return real(path, image, **kw)
 
     monkeypatch.setattr(io, "write_png", interrupted_png)
     with pytest.raises(KeyboardInterrupt):
