@@ -205,12 +205,51 @@ class _Display(NamedTuple):
     angular: np.ndarray | None = None
     lin_gt: np.ndarray | None = None
 
-    def band_texture(self, b: int) -> np.ndarray:
-        """The emitter's radiance of band ``b`` ``(H, W)``: ``black_b a_k + Σ_c lin_c a_c P_b,c``."""
+    def emission(self) -> np.ndarray:
+        """The drive as the emitter sends it towards the lens, ``lin_c a_c`` ``(H, W, 3)`` float32 (``lin`` itself when
+        Lambertian): the band-independent part of :meth:`band_texture`, to compute once for all bands."""
+        return self.lin if self.angular is None else self.lin * self.angular[..., :3]
+
+    def band_texture(self, b: int, emission: np.ndarray | None = None, rows: slice = slice(None)) -> np.ndarray:
+        """The emitter's radiance of band ``b`` ``(H, W)``: ``black_b a_k + Σ_c lin_c a_c P_b,c``.
+
+        ``emission``: :meth:`emission`, when the caller holds it for several bands (the same numbers);
+        ``rows``: only those texture rows (the same numbers as those rows of the whole)."""
         if self.angular is None:
-            return self.black[b] + self.lin @ self.P[b]
-        a = self.angular
-        return self.black[b] * a[..., 3] + (self.lin * a[..., :3]) @ self.P[b]
+            return self.black[b] + self.lin[rows] @ self.P[b]
+        emit = self.emission()[rows] if emission is None else emission[rows]
+        return self.black[b] * self.angular[rows, :, 3] + emit @ self.P[b]
+
+    def band_textures(self) -> list:
+        """Every band's :meth:`band_texture` as float32, each computed only when it is read (``np.asarray``) and
+        not kept: one band's texture in memory at a time, not all ``B`` (0.75 GB for 9 bands of the sub-pixel
+        texture at 6000x4000). The emission is computed once for all of them."""
+        emit = self.emission()
+        return [_BandTexture(self, b, emit) for b in range(len(self.P))]
+
+
+class _BandTexture:
+    """One band's display radiance ``(H, W)`` float32, made on demand by ``np.asarray`` (the array protocol:
+    ``shape``, ``ndim``, ``dtype`` and ``__array__``) from the display stage, without keeping it."""
+
+    def __init__(self, disp: "_Display", b: int, emission: np.ndarray):
+        self._disp, self._b, self._emit = disp, b, emission
+        self.shape = emission.shape[:2]
+        self.ndim = 2
+        self.dtype = np.dtype(np.float32)
+
+    def __array__(self, dtype=None, copy=None):
+        """The float32 texture (as ``dtype``: exact for float64), by row strips of ~1 M texels: the float64 work
+        arrays are a strip's, not five full planes on top of the running fast path."""
+        out = np.empty(self.shape, np.float32 if dtype is None else dtype)
+        step = max(1, 2**20 // max(1, self.shape[1]))
+        for r0 in range(0, self.shape[0], step):
+            rows = slice(r0, r0 + step)
+            out[rows] = np.asarray(self._disp.band_texture(self._b, self._emit, rows), np.float32)
+        return out
+
+    def __len__(self):
+        return self.shape[0]
 
 
 def _peak_rss_bytes() -> int:
@@ -494,7 +533,9 @@ class CaptureSession:
         out = Path(out_dir if out_dir is not None else p.out)
         io.ensure_writable_dir(out)  # fail before rendering, not after
         cfg = dataclasses.replace(self.sensor_config, iso=p.iso, exposure_s=p.exposure_s)
+        td = time.perf_counter()
         disp = self._display_stage(image, p)
+        display_time = time.perf_counter() - td
         K = max(1, min(p.batches, p.spp))
 
         bar = self._progress_bar(K)
@@ -546,7 +587,7 @@ class CaptureSession:
         total_time = time.perf_counter() - t_start
         record = self._record(
             p, image, K, cfg, sens, switches, isp_info, per_band, rel_total, scale, out, files,
-            {"session_load": self.load_time_s, "render": render_time,
+            {"session_load": self.load_time_s, "render": render_time, "display": display_time,
              "gt": gt_time, **stage_s, "total": total_time})
         record.update(error_budget=budget, total_rel_error=budget["total_rel_error"])
         if disp is not None:
@@ -613,8 +654,9 @@ class CaptureSession:
         if disp is None:
             raise ParameterError("--method fast renders a display image; this scene has no display")
         B = len(self.bands)
-        # the display's band textures (angular emission and sub-pixels included: _Display.band_texture), float32
-        Lb = [np.asarray(disp.band_texture(b), np.float32) for b in range(B)]
+        # the display's band textures (angular emission and sub-pixels included: _Display.band_texture), float32,
+        # each made when render_bands reads it (one band in memory at a time)
+        Lb = disp.band_textures()
         E, info = self._fast_renderer().render_bands(Lb, self.panel_geometry(), background_radiance=0.0,
                                                      dtype=np.float32)
         del Lb
@@ -658,11 +700,12 @@ class CaptureSession:
         control = np.zeros((2, H, W)) if (p.dispersion == "band" and self.scene.per_sample_dispersion
                                           and self.plan.lens_mode == "mesh") else None
         per_band = []
+        emit = disp.emission() if disp is not None else None
         for b in range(B):
             tb = time.perf_counter()
             lam = float(self.bands.center_nm[b])
             if disp is not None:
-                self.scene.set_display(disp.band_texture(b))
+                self.scene.set_display(disp.band_texture(b, emit))
             imgs = np.zeros((K, H, W), np.float32)
             for j in range(K):
                 if bar:
@@ -723,7 +766,10 @@ class CaptureSession:
                 bar.set_description(f"ground truth {c + 1}/{len(basis)}, {p.gt_spp} spp")
             if img is not None:
                 self.scene.set_display(img)
-            G[c] = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2)) * self.gt_scale["ratio"]
+            img = self.scene.render_pixels("gt_camera", None, p.gt_spp, _seed(p.seed, c, 2))   # (H, W) float64
+            for r0 in range(0, H, 256):      # scaled by row strips: no second full-resolution float64 plane
+                G[c, r0:r0 + 256] = img[r0:r0 + 256] * self.gt_scale["ratio"]
+            del img
             if bar:
                 bar.update(1)
         # the capture's flat-field level (capture/GT for a uniform display) is in G
@@ -766,12 +812,17 @@ class CaptureSession:
         M = (per_w_nm[:, None] * np.asarray(qe, float)).T @ E_gt.mix                          # (3, C)
         scale = cfg.conversion_gain_dn_per_e / (cfg.white_level_dn - cfg.black_level_dn)
         norm = np.empty(E_gt.basis.shape[1:] + (3,), np.float32)
-        for k in range(3):
-            acc = np.zeros(E_gt.basis.shape[1:])
-            for c in range(E_gt.basis.shape[0]):
-                acc += M[k, c] * E_gt.basis[c]
-            norm[..., k] = acc * scale
-        norm *= np.asarray(isp_info["wb_gains"], np.float32)[None, None, :]
+        wb = np.asarray(isp_info["wb_gains"], np.float32)[None, None, :]
+        h = norm.shape[0]
+        step = max(1, min(h, 2**20 // max(1, norm.shape[1])))   # rows per strip: float64 work arrays of ~1 M pixels
+        for r0 in range(0, h, step):                            # (the same per-pixel operations as whole planes)
+            basis = E_gt.basis[:, r0:r0 + step]
+            for k in range(3):
+                acc = np.zeros(basis.shape[1:])
+                for c in range(basis.shape[0]):
+                    acc += M[k, c] * basis[c]
+                norm[r0:r0 + step, :, k] = acc * scale
+            norm[r0:r0 + step] *= wb
         if isp_info["colour_matrix"] is not None:      # in place, by row strips: no float64 copy of the image
             apply_colour_matrix(norm, np.asarray(isp_info["colour_matrix"]), out=norm)
         return rgb, isp_info, norm
@@ -838,7 +889,8 @@ class CaptureSession:
         """The data files (atomic; ``bands.exr`` when ``E`` is given); returns ``(files, preview_scale)``.
 
         The files are independent, so they are written by a thread pool of one thread per usable core (zlib in
-        OpenEXR and Pillow and numpy's ufuncs release the GIL): the same bytes as one after the other."""
+        OpenEXR and Pillow and numpy's ufuncs release the GIL): the same bytes as one after the other. The EXRs'
+        codec is ``exr_compression``, the PNGs' zlib level ``png_compression`` (both lossless)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from simcapture import io
@@ -849,18 +901,23 @@ class CaptureSession:
         scale = _PREVIEW_LEVEL / scale if scale > 0 else 1.0
         hdr = {"simcapture": "capture", "units": "raw DN (black 512, white 16383)"}
         space = _COLOUR_SPACE_NAMES[output]
-        jobs = {   # name -> writer; the previews are encoded inside their job (uint8, by strips)
-            "capture_raw.exr": lambda: io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr),
+        exr = {"compression": self.params.exr_compression}
+        png = {"compress_level": self.params.png_compression}
+        # name -> writer, the longest first (the pool's threads then finish together; measured at 6000x4000:
+        # the noisy capture_rgb.exr's zlib ~4.6 s, a preview ~3 s, gt_rgb.exr ~2 s, the raw ~1 s);
+        # the previews are encoded inside their job (uint8, by strips)
+        jobs = {
             "capture_rgb.exr": lambda: io.write_exr(out / "capture_rgb.exr", rgb,
-                                                    header={"units": f"{space}, 1 = raw white level before WB"}),
+                                                    header={"units": f"{space}, 1 = raw white level before WB"}, **exr),
+            "capture.png": lambda: io.write_png(out / "capture.png", srgb_preview(rgb, scale), **png),
+            "gt.png": lambda: io.write_png(out / "gt.png", srgb_preview(gt_rgb, scale), **png),
             "gt_rgb.exr": lambda: io.write_exr(out / "gt_rgb.exr", gt_rgb,
-                                               header={"units": f"{space}, same scale as capture_rgb"}),
-            "capture.png": lambda: io.write_png(out / "capture.png", srgb_preview(rgb, scale)),
-            "gt.png": lambda: io.write_png(out / "gt.png", srgb_preview(gt_rgb, scale)),
+                                               header={"units": f"{space}, same scale as capture_rgb"}, **exr),
+            "capture_raw.exr": lambda: io.write_exr(out / "capture_raw.exr", {"raw": sens.raw_dn}, header=hdr, **exr),
         }
         if E is not None:
             chans = {f"E_{c:.1f}nm": E[b] for b, c in enumerate(self.bands.center_nm)}   # write_exr: float32
-            jobs["bands.exr"] = lambda: io.write_exr(out / "bands.exr", chans,
+            jobs["bands.exr"] = lambda: io.write_exr(out / "bands.exr", chans, **exr,
                                                      header={"units": "film irradiance W m^-2 nm^-1 (band average)"})
         with ThreadPoolExecutor(max_workers=min(default_workers(), len(jobs))) as pool:
             running = {name: pool.submit(job) for name, job in jobs.items()}

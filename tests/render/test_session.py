@@ -108,13 +108,13 @@ def test_interrupted_capture_leaves_no_partial_files(ideal_session, tmp_path, mo
     real = io.write_png
     calls = {"n": 0}
 
-    def interrupted_png(path, image):
+    def interrupted_png(path, image, **kw):
         calls["n"] += 1
         if Path(path).name == "gt.png":  # Ctrl-C while the GT preview is written (the files are written in parallel)
             with io.atomic_path(path) as tmp:
                 tmp.write_bytes(b"half a png")
                 raise KeyboardInterrupt
-        return real(path, image)
+        return real(path, image, **kw)
 
     monkeypatch.setattr(io, "write_png", interrupted_png)
     with pytest.raises(KeyboardInterrupt):
@@ -137,7 +137,8 @@ def test_record_has_every_parameter_versions_and_timings(ideal_session, tmp_path
     assert on_disk["params"]["exposure_s"] > 0 and on_disk["params"]["lens"] == "ideal"
     # the timings are nested intervals of one clock: bands within the render, render within the total
     t = on_disk["times_s"]
-    assert sum(b["time_s"] for b in on_disk["bands"]["per_band"]) + t["gt"] <= t["render"] <= t["total"]
+    assert sum(b["time_s"] for b in on_disk["bands"]["per_band"]) + t["gt"] + t["display"] <= t["render"] <= t["total"]
+    assert t["display"] > 0
     assert t["render"] + t["sensor"] + t["isp"] + t["files"] <= t["total"] and min(t["sensor"], t["isp"], t["files"]) > 0
     for f in ("capture_raw.exr", "capture_rgb.exr", "gt_rgb.exr", "capture.png", "gt.png"):
         assert (tmp_path / f).is_file()
@@ -221,6 +222,8 @@ def _cli(capsys, *args):
     (["-D", "=8"], "empty parameter name"),
     (["-D", " =8"], "empty parameter name"),
     (["--method", "fast", "-D", "spp=0"], "'spp'"),
+    (["-D", "png_compression=10"], "'png_compression' = '10' must be a zlib level 0-9"),
+    (["-D", "exr_compression=lzma"], "'exr_compression' = 'lzma' is not one of zip, zips, piz, rle, none"),
 ])
 def test_cli_one_line_errors(capsys, mono_variant, tmp_path, args, match):
     out = tmp_path / "out"
