@@ -57,6 +57,7 @@ __all__ = [
     "PolarWeights",
     "MatrixWeights",
     "low_rank_operator",
+    "apply_tiles_bands",
     "brute_force_sv_convolution",
     "pixel_polar",
     "bin_kernels",
@@ -360,71 +361,27 @@ class LowRankSVPSF:
 
         ``source_at(r0, r1, c0, c1)`` returns the source on that rectangle of the grid (it is only
         asked for rectangles inside the grid); ``on_source(r0, r1, c0, c1, src)``, if given, receives
-        the source on each output tile's own rectangle (tiles do not overlap there). Per tile, one real FFT per term, accumulated in the
-        frequency domain, and one inverse FFT. The terms are the eigen-PSFs (eq. 3), or -- when the
-        tile's pixels touch fewer nodes than the rank and the node kernels are kept -- the node
-        kernels themselves (eq. 2: exact, no truncation; a tile of a large grid sees a few nodes).
-        ``fft_dtype``: ``np.float32`` runs the FFTs and the frequency-domain sums in single precision (the weighted
-        sources are formed in float64; the transforms of the kernels are cast from float64 ones).
+        the source on each output tile's own rectangle (tiles do not overlap there). The tile loop of
+        :func:`apply_tiles_bands` with this one operator (its docstring: the terms, ``fft_dtype``).
         """
-        h, w = self.shape
-        r = self.half_px
-        fh, fw = self.fft_shape()
-        th, tw = fh - 2 * r, fw - 2 * r
-        coeffs = np.ascontiguousarray(self.node_coeffs.T)          # (K, N)
-        real = np.dtype(fft_dtype)
-        if real not in (np.float32, np.float64):
-            raise ValueError(f"fft_dtype must be float32 or float64, got {fft_dtype!r}")
-        buf = np.zeros((fh, fw), dtype=real)
-        self.stats = {"tiles": 0, "node_tiles": 0}
-        for r0 in range(rows[0], rows[1], th):
-            r1 = min(r0 + th, rows[1])
-            for c0 in range(cols[0], cols[1], tw):
-                c1 = min(c0 + tw, cols[1])
-                ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
-                src = np.asarray(source_at(ir0, ir1, ic0, ic1), dtype=np.float64)
-                if on_source is not None:
-                    on_source(r0, r1, c0, c1, src[r0 - ir0:r1 - ir0, c0 - ic0:c1 - ic0])
-                idx, wts = self.weights.entries(ir0, ir1, ic0, ic1)
-                wts = wts * src.ravel()[None, :]
-                npix = wts.shape[1]
-                # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
-                present = np.bincount(idx.ravel(), weights=np.abs(wts).ravel(), minlength=self.n_nodes) > 0
-                active = np.flatnonzero(present)
-                by_node = self.node_kernels is not None and (self.node_exact or active.size < self.rank)
-                if by_node:
-                    # every active node's weighted source in one scatter: (n_active, npix); an entry of weight 0
-                    # of a node without light adds 0.0 to the first active node (the sums do not change)
-                    local = np.zeros(self.n_nodes, dtype=np.int64)
-                    local[active] = np.arange(active.size)
-                    flat = local[idx] * npix + np.arange(npix)[None, :]
-                    per_node = np.bincount(flat.ravel(), weights=wts.ravel(), minlength=active.size * npix)
-                    per_node = per_node[:active.size * npix].reshape(active.size, npix)
-                orow, ocol = ir0 - (r0 - r), ic0 - (c0 - r)
-                acc = None
-                buf.fill(0.0)
-                for j, k in enumerate(active if by_node else range(self.rank)):
-                    if by_node:
-                        ck = per_node[j]
-                        otf_k = self._node_otf(int(k), fh, fw, workers, real)
-                    else:
-                        ck = np.sum(wts * coeffs[k][idx], axis=0)
-                        otf = self._otf(fh, fw, workers, real)
-                        otf_k = otf[k] if otf is not None else sfft.rfft2(self.eigen_psfs[k], s=(fh, fw),
-                                                                          workers=workers).astype(otf_dtype(real))
-                    buf[orow:orow + ir1 - ir0, ocol:ocol + ic1 - ic0] = ck.reshape(ir1 - ir0, ic1 - ic0)
-                    a = sfft.rfft2(buf, workers=workers)
-                    if acc is None:
-                        acc = a * otf_k
-                    else:
-                        acc += a * otf_k
-                self.stats["tiles"] += 1
-                self.stats["node_tiles"] += int(by_node)
-                if acc is None:                                    # no light on this tile's sources
-                    yield r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
-                    continue
-                full = sfft.irfft2(acc, s=(fh, fw), workers=workers)
-                yield r0, r1, c0, c1, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0]
+        hook = None if on_source is None else (lambda b, *a: on_source(*a))
+        for _, r0, r1, c0, c1, block in apply_tiles_bands([self], lambda b, *a: source_at(*a), rows, cols,
+                                                          workers=workers, on_source=hook, fft_dtype=fft_dtype):
+            yield r0, r1, c0, c1, block
+
+    def same_layout(self, other: "LowRankSVPSF") -> bool:
+        """Whether ``other`` has this operator's grid, kernel width and interpolation weights (its tiles can share
+        this one's pixel-to-node weights, :func:`apply_tiles_bands`)."""
+        a, b = self.weights, other.weights
+        if self.shape != other.shape or self.half_px != other.half_px or type(a) is not type(b):
+            return False
+        if a is b:
+            return True
+        if isinstance(a, PolarWeights):
+            na, nb = a.nodes, b.nodes
+            return (a.center_px == b.center_px and np.array_equal(na.ring_radii_px, nb.ring_radii_px)
+                    and np.array_equal(na.sectors, nb.sectors))
+        return False
 
     def _node_otf(self, n: int, fh: int, fw: int, workers, real=np.float64):
         """Transform of node ``n``'s kernel at FFT size ``(fh, fw)`` (complex of ``real``'s precision), from a
@@ -464,6 +421,117 @@ class LowRankSVPSF:
 def otf_dtype(real) -> np.dtype:
     """The complex dtype of a real FFT's transform in ``real``'s precision (float32 -> complex64)."""
     return np.result_type(np.dtype(real), np.complex64)
+
+
+#: bytes of real FFT input a tile transforms in one batched call (:func:`apply_tiles_bands`; the transforms take ~2x)
+BATCH_BYTES = 16 * 2**20
+
+
+def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int], np.ndarray], rows: tuple[int, int],
+                      cols: tuple[int, int], *, workers: int | None = None, on_source=None, fft_dtype=np.float64):
+    """Yield ``(b, r0, r1, c0, c1, block)``: the blurred images of several operators (e.g. one per band) on tiles
+    covering ``rows x cols``, tile-major: every operator's block of a tile before the next tile.
+
+    ``ops``: :class:`LowRankSVPSF` of one layout (:meth:`LowRankSVPSF.same_layout`: grid, kernel width, node
+    weights); the pixel-to-node weights of a tile are computed once for all of them. ``sources_at(b, r0, r1, c0,
+    c1)``: operator ``b``'s source on a rectangle inside the grid; ``on_source(b, r0, r1, c0, c1, src)``, if given,
+    receives it on each output tile's own rectangle (tiles do not overlap there).
+
+    Per tile and operator: one real FFT per term (a batch), summed in the frequency domain, and one inverse FFT.
+    The terms are the eigen-PSFs (eq. 3), or -- when the tile's light touches fewer nodes than the rank and the
+    node kernels are kept -- the node kernels themselves (eq. 2: exact, no truncation; a tile of a large grid sees
+    a few nodes), each with its node's weighted source (the tile's dense per-node weights, formed once per tile).
+    ``fft_dtype``: ``np.float32`` runs the FFTs and the frequency-domain sums in single precision (the weighted
+    sources are formed in float64; the transforms of the kernels are cast from float64 ones).
+    """
+    op0 = ops[0]
+    if any(not op0.same_layout(op) for op in ops[1:]):
+        raise ValueError("ops: every operator must share the first one's grid, kernel width and node weights")
+    real = np.dtype(fft_dtype)
+    if real not in (np.float32, np.float64):
+        raise ValueError(f"fft_dtype must be float32 or float64, got {fft_dtype!r}")
+    h, w = op0.shape
+    r = op0.half_px
+    fh, fw = op0.fft_shape()
+    th, tw = fh - 2 * r, fw - 2 * r
+    coeffs = [None if op.node_kernels is not None and op.node_exact else np.ascontiguousarray(op.node_coeffs.T)
+              for op in ops]                                                   # (K, N)
+    n_nodes = op0.n_nodes
+    for op in ops:
+        op.stats = {"tiles": 0, "node_tiles": 0}
+    buf = np.zeros((fh, fw), dtype=real)
+    for r0 in range(rows[0], rows[1], th):
+        r1 = min(r0 + th, rows[1])
+        for c0 in range(cols[0], cols[1], tw):
+            c1 = min(c0 + tw, cols[1])
+            ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
+            dh, dw = ir1 - ir0, ic1 - ic0
+            orow, ocol = ir0 - (r0 - r), ic0 - (c0 - r)
+            idx, wts = op0.weights.entries(ir0, ir1, ic0, ic1)
+            npix = wts.shape[1]
+            dense = None                         # (nodes with weight, npix): each node's weight, once per tile
+            for b, op in enumerate(ops):
+                src = np.asarray(sources_at(b, ir0, ir1, ic0, ic1), dtype=np.float64)
+                if on_source is not None:
+                    on_source(b, r0, r1, c0, c1, src[r0 - ir0:r1 - ir0, c0 - ic0:c1 - ic0])
+                flat = src.ravel()
+                by_node = op.node_kernels is not None
+                if by_node:
+                    if dense is None:
+                        near = np.flatnonzero(np.bincount(idx.ravel(), weights=np.abs(wts).ravel(),
+                                                          minlength=n_nodes) > 0)
+                        local = np.zeros(n_nodes, dtype=np.int64)
+                        local[near] = np.arange(near.size)
+                        dense = np.bincount((local[idx] * npix + np.arange(npix)[None, :]).ravel(),
+                                            weights=wts.ravel(), minlength=near.size * npix)
+                        dense = dense[:near.size * npix].reshape(near.size, npix)
+                    # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
+                    lit = (np.abs(dense) @ np.abs(flat)) > 0
+                    by_node = op.node_exact or int(lit.sum()) < op.rank
+                op.stats["tiles"] += 1
+                op.stats["node_tiles"] += int(by_node)
+                if by_node:
+                    terms = np.flatnonzero(lit)
+                    if terms.size == 0:                                    # no light on this tile's sources
+                        yield b, r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
+                        continue
+                    acc = None
+                    step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
+                    for j0 in range(0, terms.size, step):                # FFTs in batches of bounded memory
+                        part = terms[j0:j0 + step]
+                        stack = np.zeros((part.size, fh, fw), dtype=real)
+                        for j, t in enumerate(part):
+                            np.multiply(dense[t].reshape(dh, dw), src, out=stack[j, orow:orow + dh, ocol:ocol + dw],
+                                        casting="same_kind")
+                        spec = sfft.rfft2(stack, workers=workers)
+                        del stack
+                        for j, t in enumerate(part):
+                            term = spec[j] * op._node_otf(int(near[t]), fh, fw, workers, real)
+                            if acc is None:
+                                acc = term
+                            else:
+                                acc += term
+                        del spec
+                else:
+                    if not np.any(flat):
+                        yield b, r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
+                        continue
+                    ws = wts * flat[None, :]
+                    otf = op._otf(fh, fw, workers, real)
+                    acc = None
+                    buf.fill(0.0)
+                    for k in range(op.rank):
+                        ck = np.sum(ws * coeffs[b][k][idx], axis=0)
+                        otf_k = otf[k] if otf is not None else sfft.rfft2(op.eigen_psfs[k], s=(fh, fw),
+                                                                          workers=workers).astype(otf_dtype(real))
+                        buf[orow:orow + dh, ocol:ocol + dw] = ck.reshape(dh, dw)
+                        a = sfft.rfft2(buf, workers=workers)
+                        if acc is None:
+                            acc = a * otf_k
+                        else:
+                            acc += a * otf_k
+                full = sfft.irfft2(acc, s=(fh, fw), workers=workers)
+                yield b, r0, r1, c0, c1, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0]
 
 
 def low_rank_operator(node_kernels: np.ndarray, weights, shape: tuple[int, int], *,
