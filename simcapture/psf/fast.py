@@ -18,9 +18,10 @@ Outline (per band ``b``)
    PSFs, compressed to eigen-PSFs, :mod:`simcapture.psf.svconv`) is applied; the padding (the kernel
    half-width) lets light from outside the film's field blur in, as in the trace; the result is
    cropped to the film grid.
-4. **Streaming** (bounded memory): bands one at a time, and within a band overlap-save tiles of the
-   film (:meth:`~simcapture.psf.svconv.SplitSVPSF.apply_tiles`); steps 2-3 and the box average run per
-   tile, so only the output planes grow with the image. The tile follows the budget
+4. **Streaming** (bounded memory): overlap-save tiles of the film, tile-major over a group of bands
+   (:func:`~simcapture.psf.svconv.split_apply_tiles_bands`: a tile's node weights and source geometry once
+   for all); steps 2-3 and the box average run per tile, so only the output planes (and one coarse tail
+   plane per band of the group) grow with the image. The tile follows the budget
    ``FastSettings.memory_gb`` (:meth:`FastRenderer.plan_tiles`). PSF maps go through the cache of
    :mod:`simcapture.psf.cache` when ``FastSettings.cache_dir`` is set.
 
@@ -53,7 +54,7 @@ import numpy as np
 from scipy import ndimage
 
 from simcapture.psf.maps import PSFMap, PSFMapError
-from simcapture.psf.svconv import SplitSVPSF, polar_nodes, split_operator
+from simcapture.psf.svconv import SplitSVPSF, polar_nodes, split_apply_tiles_bands, split_operator
 
 __all__ = ["FilmGrid", "PanelGeometry", "FastSettings", "FastRenderer", "render_bands", "default_memory_gb"]
 
@@ -447,7 +448,7 @@ class FastRenderer:
 
         The stages: :meth:`_traced_map_and_padding` (the PSF map out to where the display's image ends,
         and the padding of the film grid), then per band :meth:`_band_operator` (the eigen-PSF operator,
-        from :func:`_node_kernels`) and :func:`_source_coords` (display height and ``P/J`` of each padded
+        from :func:`_node_kernels`) and :func:`_source_heights` and :func:`_pj_at` (display height and ``P/J`` of each padded
         film pixel).
         """
         key = panel.key
@@ -609,18 +610,20 @@ class FastRenderer:
         return op, captured
 
     # ------------------------------------------------------------------------------------------
-    def _region_coords(self, band: int, r0: int, r1: int, c0: int, c1: int, corners: bool = False):
+    def _region_coords(self, band: int, r0: int, r1: int, c0: int, c1: int, corners: bool = False,
+                       heights: bool = False):
         """Nominal display-plane point ``(X, Y)`` (mm, lens frame) of the padded-grid pixels ``[r0, r1) x [c0, c1)``
-        (the inverse distortion along the pixel's azimuth, the read-out being upright) and ``P/J`` [sr] there.
+        (the inverse distortion along the pixel's azimuth, the read-out being upright) and ``P/J`` [sr] there
+        (``heights``: the display height (mm) instead, for :func:`_pj_at`).
         ``corners``: at the ``(r1 - r0 + 1, c1 - c0 + 1)`` pixel corners instead of the centres."""
         cx, cy = self.center_padded
         e = 1 if corners else 0
         x = (np.arange(c0, c1 + e, dtype=np.float64) - 0.5 * e - cx)[None, :]
         y = (cy - (np.arange(r0, r1 + e, dtype=np.float64) - 0.5 * e))[:, None]
         rad_px = np.hypot(x, y)
-        h_src, factor = _source_coords(self._src_tables[band], rad_px, self.grid.pitch_mm)
+        h_src = _source_heights(self._src_tables[band], rad_px, self.grid.pitch_mm)
         scale = np.divide(h_src, rad_px, out=np.zeros_like(rad_px), where=rad_px > 0)
-        return scale * x, scale * y, factor
+        return scale * x, scale * y, (h_src if heights else _pj_at(self._src_tables[band], h_src))
 
     def _panel_coords(self, band: int, panel: PanelGeometry, region=None):
         """Panel-local ``(x_mm, y_mm)`` of every padded film pixel's inverse-distorted point, whether it lies on
@@ -637,7 +640,9 @@ class FastRenderer:
     def _display_radiance(self, radiance: np.ndarray, panel: PanelGeometry) -> np.ndarray:
         """One band's display radiance, checked, anti-aliased where display pixels are finer than film pixels
         (``source_filter="point"``; the box filter integrates the texels exactly instead)."""
-        rad = np.asarray(radiance, dtype=np.float64)
+        rad = np.asarray(radiance)
+        if rad.dtype != np.float32 or self.settings.source_filter != "box":   # the box filter reads float32 as is
+            rad = np.asarray(rad, dtype=np.float64)
         if rad.ndim != 2:
             raise ValueError(f"radiance: expected one band (h, w), got shape {rad.shape}")
         if not np.all(np.isfinite(rad)) or rad.min() < 0:
@@ -650,12 +655,13 @@ class FastRenderer:
         return rad
 
     def _source_region(self, band: int, rad: np.ndarray, panel: PanelGeometry, background_radiance: float,
-                       region) -> np.ndarray:
+                       region, memo: dict | None = None) -> np.ndarray:
         """Step 2 on the padded-grid rectangle ``region``: the (prepared) display radiance ``rad`` sampled at the
         inverse-distorted points, times ``P/J`` (W·m⁻²·nm⁻¹); ``source_filter="box"``: the texels' exact mean over
-        each cell's preimage (:mod:`simcapture.psf.pixel_source`) instead of the point sample."""
+        each cell's preimage (:mod:`simcapture.psf.pixel_source`) instead of the point sample (``memo``: see
+        :meth:`_box_source_region`)."""
         if self.settings.source_filter == "box":
-            return self._box_source_region(band, rad, panel, background_radiance, region)
+            return self._box_source_region(band, rad, panel, background_radiance, region, memo)
         hd, wd = rad.shape
         x_mm, y_mm, inside, factor = self._panel_coords(band, panel, region)
         col = np.nan_to_num(x_mm / (panel.width_mm / wd) + (wd - 1) / 2)
@@ -664,29 +670,72 @@ class FastRenderer:
         val = np.where(inside, val, background_radiance)
         return val * factor
 
+    def _box_geometry(self, band: int, panel: PanelGeometry, region, tex_shape: tuple[int, int]) -> dict:
+        """The part of :meth:`_box_source_region` that the radiance does not enter: the cells' boxes on the texel
+        grid (``ok``: the lines of sight of all four corners meet the panel), their texel taps
+        (:func:`~simcapture.psf.pixel_source.box_taps`; ``None``: boxes too large for taps, the summed-area table
+        is used) and the corners' display heights (for ``P/J``)."""
+        from simcapture.psf.pixel_source import box_taps, cell_boxes
+
+        r0, r1, c0, c1 = region
+        X, Y, h_src = self._region_coords(band, r0, r1, c0, c1, corners=True, heights=True)
+        x_mm, y_mm = panel.local_mm(X, Y, **self._pose_kw())
+        u = x_mm / (panel.width_mm / tex_shape[1]) + tex_shape[1] / 2
+        v = tex_shape[0] / 2 - y_mm / (panel.height_mm / tex_shape[0])
+        ok = np.isfinite(u) & np.isfinite(v)
+        ok = ok[:-1, :-1] & ok[1:, :-1] & ok[:-1, 1:] & ok[1:, 1:]      # lines of sight of all four corners meet it
+        boxes = cell_boxes(np.nan_to_num(u), np.nan_to_num(v))
+        ok &= (boxes[1] > boxes[0]) & (boxes[3] > boxes[2])
+        every = bool(ok.all())
+        sel = [x.ravel() if every else x[ok] for x in boxes]
+        taps = box_taps(*sel, tex_shape)
+        return {"ok": ok, "every": every, "boxes": None if taps is not None else sel, "taps": taps,
+                "inside": None if taps is None else taps[1].sum(axis=0), "heights": h_src}
+
     def _box_source_region(self, band: int, rad, panel: PanelGeometry, background_radiance: float,
-                           region) -> np.ndarray:
+                           region, memo: dict | None = None) -> np.ndarray:
         """:meth:`_source_region` with the box filter: each cell's value is the mean of the display's texels
         (radiance constant per texel, as the traced ``nearest`` texture) over the box standing in for the cell's
         preimage (:func:`~simcapture.psf.pixel_source.cell_boxes`), the background where the box leaves the image
         area (the partial cover of edge cells is exact), times ``P/J`` (the mean of its corners' values: smooth,
-        within the curvature across one cell of the centre's). ``rad``: the band's
-        radiance ``(h, w)`` or its :class:`_TexelIntegral` (built once per band by :meth:`render_bands`)."""
-        from simcapture.psf.pixel_source import box_means, cell_boxes
+        within the curvature across one cell of the centre's). The mean is the texels' overlap with the box
+        (:func:`~simcapture.psf.pixel_source.box_taps`), or from the summed-area table for boxes of many texels.
 
-        r0, r1, c0, c1 = region if region is not None else (0, self.shape_padded[0], 0, self.shape_padded[1])
-        tex = rad if isinstance(rad, _TexelIntegral) else _TexelIntegral(rad, background_radiance)
-        X, Y, pj = self._region_coords(band, r0, r1, c0, c1, corners=True)
-        x_mm, y_mm = panel.local_mm(X, Y, **self._pose_kw())
-        u = x_mm / (panel.width_mm / tex.shape[1]) + tex.shape[1] / 2
-        v = tex.shape[0] / 2 - y_mm / (panel.height_mm / tex.shape[0])
-        ok = np.isfinite(u) & np.isfinite(v)
-        ok = ok[:-1, :-1] & ok[1:, :-1] & ok[:-1, 1:] & ok[1:, 1:]      # lines of sight of all four corners meet it
-        u0, u1, v0, v1 = cell_boxes(np.nan_to_num(u), np.nan_to_num(v))
-        ok &= (u1 > u0) & (v1 > v0)
-        val = np.full(ok.shape, float(background_radiance))
-        val[ok] += box_means(tex.S, u0[ok], u1[ok], v0[ok], v1[ok])
-        return val * (pj[:-1, :-1] + pj[1:, :-1] + pj[:-1, 1:] + pj[1:, 1:]) / 4
+        ``memo``: a dict shared by the bands of a tile (:meth:`render_bands`): the geometry (:meth:`_box_geometry`)
+        is kept for the last region and reused by every band with the same distortion table (the image point of a
+        capture is the same for all bands). ``rad``: the band's radiance ``(h, w)`` (checked by
+        :meth:`_display_radiance`); ``memo["sat"]`` keeps each band's summed-area table where one is needed."""
+        from simcapture.psf.pixel_source import box_means, tap_means
+
+        region = region if region is not None else (0, self.shape_padded[0], 0, self.shape_padded[1])
+        tab = self._src_tables[band]
+        memo = {} if memo is None else memo
+        if "classes" not in memo:       # bands of one distortion table (film radius and display height) share it
+            t = self._src_tables
+            memo["classes"] = [next(a for a in range(b + 1) if np.array_equal(t[a][0], t[b][0])
+                                    and np.array_equal(t[a][1], t[b][1])) for b in range(len(t))]
+        key = (tuple(region), np.shape(rad), memo["classes"][band])
+        geo = memo.get("geometry")
+        if geo is None or geo[0] != key:
+            geo = (key, self._box_geometry(band, panel, region, np.shape(rad)))
+            memo["geometry"] = geo
+        g = geo[1]
+        bg = float(background_radiance)
+        if g["taps"] is not None:
+            flat, share = g["taps"]
+            mean = tap_means(rad, flat, share) + bg * (1.0 - g["inside"])   # the uncovered share: background
+        else:
+            sat = memo.setdefault("sat", {})
+            if band not in sat:
+                sat[band] = _TexelIntegral(rad, bg)
+            mean = bg + box_means(sat[band].S, *g["boxes"])
+        if g["every"]:
+            val = mean.reshape(g["ok"].shape)
+        else:
+            val = np.full(g["ok"].shape, bg)
+            val[g["ok"]] = mean
+        pj = _pj_at(tab, g["heights"])
+        return val * ((pj[:-1, :-1] + pj[1:, :-1] + pj[:-1, 1:] + pj[1:, 1:]) / 4)
 
     def source(self, band: int, radiance: np.ndarray, panel: PanelGeometry, *,
                background_radiance: float = 0.0) -> np.ndarray:
@@ -707,56 +756,89 @@ class FastRenderer:
             out[q0:q1] = inside.reshape(q1 - q0, ss, W, ss).mean(axis=(1, 3))
         return out
 
-    def plan_tiles(self, n_bands: int | None = None, out_itemsize: int = 8) -> dict:
-        """The streamed convolution's tile size for the memory budget, and the memory it plans for (bytes).
+    def plan_tiles(self, n_bands: int | None = None, out_itemsize: int = 8, band_source_bytes: int = 0) -> dict:
+        """The streamed convolution's tile size and band group for the memory budget, and the memory it plans for
+        (bytes).
 
-        Fixed: the process's resident memory now, the output planes ``(B, H, W)``, one band's display radiance
-        and the tail's coarse grids; per tile: the core's cached eigen-PSF transforms and FFT buffers
-        (:meth:`~simcapture.psf.svconv.LowRankSVPSF.tile_bytes`). Of the tiles (64-1024 px, powers of two) whose
-        working memory fits :data:`PLAN_MARGIN` of what the budget leaves, the one of least estimated work
+        Fixed: the process's resident memory now, the output planes ``(B, H, W)`` and, per band of a group (the
+        bands :meth:`render_bands` runs tile-major, :func:`~simcapture.psf.svconv.split_apply_tiles_bands`), the
+        tail's coarse plane and ``band_source_bytes`` (what the source holds per band,
+        :meth:`_band_source_bytes`); per tile: the
+        core's cached eigen-PSF transforms (per band of the group when its tiles need them) and FFT buffers
+        (:meth:`~simcapture.psf.svconv.LowRankSVPSF.tile_bytes`; the node-kernel transforms' cache is shared by the
+        group). Of the tiles (64-1024 px, powers of two) whose working memory fits :data:`PLAN_MARGIN` of what the
+        budget leaves, the one of least estimated work
         (:meth:`~simcapture.psf.svconv.LowRankSVPSF.tile_cost`: a large tile touches more nodes, one FFT each; a
-        small one pays the halo) is taken (ties: the larger).
+        small one pays the halo) is taken (ties: the larger), in the largest group (all bands, else fewer) that fits.
         """
         budget = (self.settings.memory_gb or default_memory_gb()) * 1e9
         nb = len(self.operators) if n_bands is None else int(n_bands)
         H, W = self.film.height_px, self.film.width_px
         out_b = nb * H * W * out_itemsize
         core = max(self.operators, key=lambda op: op.core.rank).core
-        # the core's tiles and the tail (after them, on the coarse grid) do not run at once: the plan holds one
-        # coarse plane throughout and the larger of a core tile and the tail phase (SplitSVPSF.tile_bytes)
+        # the core's tiles and the tail (after them, on the coarse grid) do not run at once: the plan holds the
+        # group's coarse planes throughout and the larger of a core tile and the tail phase (SplitSVPSF.tile_bytes)
         plane_b = tail_b = 0
         for op in self.operators:
             if op.tail is not None:
                 plane_b = max(plane_b, op.coarse_plane_bytes)
                 tail_b = max(tail_b, op.tail_phase_bytes)
-        fixed = current_rss_bytes() + out_b + plane_b
-        left = budget - fixed
-        fits = [t for t in (1024, 512, 256, 128, 64) if max(core.tile_bytes(t), tail_b) <= PLAN_MARGIN * left]
-        tile = min(fits, key=core.tile_cost) if fits else None
+        band_b = plane_b + int(band_source_bytes)
+
+        def work(t, g):
+            fh, fw = core.fft_shape(t)
+            eigen = core.rank * 16 * fh * (fw // 2 + 1)
+            rings = getattr(getattr(core.weights, "nodes", None), "ring_radii_px", None)
+            by_node = core.node_kernels is not None and rings is not None and rings.size > 1 and (
+                (fh / float(np.mean(np.diff(rings))) + 2.0) * (fw / float(np.mean(np.diff(rings))) + 2.0) < core.rank)
+            return max(core.tile_bytes(t) + (0 if by_node else (g - 1) * eigen), tail_b)
+
+        rss = current_rss_bytes()
+        tile = None
+        for g in range(nb, 0, -1):
+            fixed = rss + out_b + g * band_b
+            left = budget - fixed
+            fits = [t for t in (1024, 512, 256, 128, 64) if work(t, g) <= PLAN_MARGIN * left]
+            if fits:
+                tile = min(fits, key=core.tile_cost)
+                break
         if tile is None:
             raise ValueError(f"memory_gb = {budget / 1e9:.2f} GB is too small for this capture: the process holds "
-                             f"{current_rss_bytes() / 1e9:.2f} GB, the output planes need {out_b / 1e9:.2f} GB, "
+                             f"{rss / 1e9:.2f} GB, the output planes need {out_b / 1e9:.2f} GB, "
                              f"the smallest tile {core.tile_bytes(64) / 1e9:.2f} GB and the tail "
                              f"{tail_b / 1e9:.2f} GB (each within {PLAN_MARGIN:.0%} of what is left); raise memory_gb")
-        return {"tile_px": tile, "budget_bytes": budget, "fixed_bytes": fixed, "output_bytes": out_b,
-                "tile_bytes": max(core.tile_bytes(tile), tail_b)}
+        return {"tile_px": tile, "band_group": g, "budget_bytes": budget, "fixed_bytes": fixed, "output_bytes": out_b,
+                "tile_bytes": work(tile, g)}
+
+    def _band_source_bytes(self, texture_shape: tuple[int, int], panel: PanelGeometry) -> int:
+        """What the source holds per band while its group runs (:meth:`plan_tiles`): a float64 copy of the radiance
+        (``source_filter="point"``), or the summed-area table of a display whose texels are under a third of a cell
+        (the box filter's boxes then span too many texels for taps); nothing else (the caller's radiance is read)."""
+        hd, wd = (int(v) for v in texture_shape)
+        if self.settings.source_filter == "point":
+            return hd * wd * 8
+        foot_px = min(panel.width_mm / wd, panel.height_mm / hd) * self.axial_magnification / self.grid.pitch_mm
+        return (hd + 1) * (wd + 1) * 8 if foot_px < 1.0 / 3.0 else 0
 
     def render_bands(self, radiance_bands, panel: PanelGeometry, *, background_radiance=0.0,
                      workers: int | None = -1, dtype=np.float64,
-                     region: tuple[int, int, int, int] | None = None, fft_dtype=np.float64) -> tuple[np.ndarray, dict]:
+                     region: tuple[int, int, int, int] | None = None, fft_dtype=None) -> tuple[np.ndarray, dict]:
         """Film irradiance ``(B, H, W)`` W·m⁻²·nm⁻¹ from display radiance ``(B, h, w)`` W·sr⁻¹·m⁻²·nm⁻¹.
 
         ``background_radiance``: scalar or (B,) radiance outside the image area (panel black level).
         Returns the irradiance (``dtype``; float32 halves the output planes, the only memory that grows
         with the image) and an info dict (timings, negative-energy fraction, tile size, memory plan).
         ``workers``: FFT threads (scipy.fft; -1: all cores, as the traced path's LLVM back end uses them).
-        Bands and tiles are streamed: per band the coarse tail source is summed strip by strip, then
-        each output tile's source, core convolution, tail and box average are computed on the tile alone.
+        Bands and tiles are streamed, tile-major over a group of bands (all of them when the memory plan
+        allows, :meth:`plan_tiles`): each output tile's node weights and source geometry are computed once for
+        the group, then per band its source, core convolution and box average on the tile alone, its source
+        summed into the band's coarse tail plane; then per band the rest of the coarse source (strip by strip)
+        and the tail.
         ``region``: ``(row0, row1, col0, col1)`` film pixels: only that window of the film is convolved and
         returned, ``(B, row1 - row0, col1 - col0)``, with the whole film's support, padding and tail (the
         source outside the window still feeds it): the same numbers as that window of the full render.
-        ``fft_dtype``: ``np.float32`` runs the core's FFTs in single precision (rel. RMS 4e-8 from float64 at
-        6000x4000; ``benchmarks/fullres_speed.py`` measured no gain at low load, so the capture keeps float64).
+        ``fft_dtype``: the FFTs' precision (core and tail); ``None``: that of ``dtype`` (a float32 result: float32
+        FFTs, ~1.7x faster; rel. RMS 4e-8 from float64 on the core at 6000x4000).
         """
         self.prepare(panel)                                   # one-off (PSF map, operators): not in render_s
         t0 = time.perf_counter()
@@ -773,27 +855,46 @@ class FastRenderer:
             raise ValueError(f"region: expected (row0, row1, col0, col1) inside the {W}x{H} film with row0 < row1 "
                              f"and col0 < col1, got {region}")
         out = np.zeros((nb, q_1 - q_0, p_1 - p_0), dtype=dtype)
-        plan = self.plan_tiles(nb, out.itemsize)
+        fft_dtype = (np.float32 if out.dtype == np.float32 else np.float64) if fft_dtype is None else fft_dtype
+        rads = [self._display_radiance(x, panel) if self.settings.source_filter == "box" else None for x in bands]
+        plan = self.plan_tiles(nb, out.itemsize, max(self._band_source_bytes(np.shape(x), panel) for x in bands))
         neg = 0.0
         tot = 0.0
         pad = self.pad_px
         rows, cols = (pad + q_0 * ss, pad + q_1 * ss), (pad + p_0 * ss, pad + p_1 * ss)
         tile = plan["tile_px"] // ss * ss                    # whole film pixels per tile
-        n_tiles = n_node_tiles = 0
+        release = plan["tile_bytes"] * nb > 0.25 * plan["budget_bytes"]
+        # groups of consecutive bands whose cores share the node layout run tile-major (each tile's node weights
+        # and source geometry once for the group); at most the plan's band group
+        groups: list[list[int]] = []
         for b in range(nb):
-            op = self.operators[b]
-            op.core.tile_px = tile
-            op.core.OTF_CACHE_BYTES = max(op.core.OTF_CACHE_BYTES, op.core.tile_bytes(tile))
-            rad = self._display_radiance(bands[b], panel)
-            if self.settings.source_filter == "box":
-                rad = _TexelIntegral(rad, float(bg[b]))          # once per band, not per tile
+            g = groups[-1] if groups else None
+            if g and len(g) < plan["band_group"] and self.operators[g[0]].core.same_layout(self.operators[b].core):
+                g.append(b)
+            else:
+                groups.append([b])
+        n_tiles = n_node_tiles = 0
+        strip = ss * -(-256 // ss)
+        for g in groups:
+            ops = [self.operators[b] for b in g]
+            for op in ops:
+                op.core.tile_px = tile
+                op.core.OTF_CACHE_BYTES = max(op.core.OTF_CACHE_BYTES, op.core.tile_bytes(tile))
+                # the group shares the node-kernel transforms' cache budget (LowRankSVPSF.tile_bytes holds one)
+                op.core.NODE_OTF_CACHE_BYTES = type(op.core).NODE_OTF_CACHE_BYTES // len(g)
+            if self.settings.source_filter != "box":
+                for b in g:
+                    rads[b] = self._display_radiance(bands[b], panel)
+            memo = {}                                          # the source geometry of the last tile, for the group
 
-            def source_at(r0, r1, c0, c1, b=b, rad=rad):
-                return self._source_region(b, rad, panel, float(bg[b]), (r0, r1, c0, c1))
+            def sources_at(j, r0, r1, c0, c1, g=g, memo=memo):
+                b = g[j]
+                return self._source_region(b, rads[b], panel, float(bg[b]), (r0, r1, c0, c1), memo=memo)
 
-            strip = ss * -(-256 // ss)
-            for part, r0, r1, c0, c1, img in op.apply_tiles(source_at, rows, cols, workers=workers, strip_rows=strip,
-                                                            fft_dtype=fft_dtype):
+            for j, part, r0, r1, c0, c1, img in split_apply_tiles_bands(ops, sources_at, rows, cols, workers=workers,
+                                                                        strip_rows=strip, fft_dtype=fft_dtype,
+                                                                        tail_fft_dtype=fft_dtype, release_tails=release):
+                b, op = g[j], ops[j]
                 h, w = (r1 - r0) // ss, (c1 - c0) // ss
                 if ss > 1:
                     img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))     # sub-pixels -> film pixel (box)
@@ -807,13 +908,16 @@ class FastRenderer:
                 neg += float(-img[img < 0].sum())
                 tot += float(np.abs(img).sum())
                 view[...] = np.maximum(img, 0.0)
-            n_tiles += op.core.stats["tiles"]
-            n_node_tiles += op.core.stats["node_tiles"]
-            if plan["tile_bytes"] * nb > 0.25 * plan["budget_bytes"]:
-                op.release()                                   # the next band's transforms take their place
+            for b, op in zip(g, ops):
+                n_tiles += op.core.stats["tiles"]
+                n_node_tiles += op.core.stats["node_tiles"]
+                if release:
+                    op.release()                                   # the next group's transforms take their place
+                if self.settings.source_filter != "box":
+                    rads[b] = None
         return out, {"render_s": time.perf_counter() - t0,
                      "negative_energy_fraction": neg / tot if tot > 0 else 0.0,
-                     "tile_px": int(tile), "memory_plan": plan,
+                     "tile_px": int(tile), "band_group": plan["band_group"], "memory_plan": plan,
                      "node_tile_fraction": n_node_tiles / max(1, n_tiles)}
 
 
@@ -878,22 +982,26 @@ _TABLE_SIZE = 8193
 
 def _source_table(m: PSFMap, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Band ``b``'s film radius (mm), display height (mm) and ``P/J`` [sr] tabulated on :data:`_TABLE_SIZE`
-    heights up to the outermost traced field, for :func:`_source_coords`."""
+    heights up to the outermost traced field, for :func:`_source_heights` and :func:`_pj_at`."""
     tab_h = np.linspace(0.0, float(m.field_heights_mm[-1]), _TABLE_SIZE)
     return m.film_radius_mm(b, tab_h), tab_h, m.irradiance_per_radiance_sr(b, tab_h)
 
 
-def _source_coords(table, rad_px: np.ndarray, pitch_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Display height (mm) of each padded film pixel at radius ``rad_px``, and ``P/J`` [sr] there.
+def _source_heights(table, rad_px: np.ndarray, pitch_mm: float) -> np.ndarray:
+    """Display height (mm) of each padded film pixel at radius ``rad_px``.
 
     From :func:`_source_table`: the inverse distortion interpolated, extended linearly beyond the
-    outermost traced field (``P/J`` is held at its value there).
+    outermost traced field.
     """
-    tab_g, tab_h, tab_pj = table
+    tab_g, tab_h, _ = table
     r_mm = rad_px * pitch_mm
     slope = (tab_h[-1] - tab_h[-2]) / (tab_g[-1] - tab_g[-2])
-    h_src = np.where(r_mm > tab_g[-1], tab_h[-1] + (r_mm - tab_g[-1]) * slope, np.interp(r_mm, tab_g, tab_h))
-    return h_src, np.interp(h_src, tab_h, tab_pj)
+    return np.where(r_mm > tab_g[-1], tab_h[-1] + (r_mm - tab_g[-1]) * slope, np.interp(r_mm, tab_g, tab_h))
+
+
+def _pj_at(table, h_src: np.ndarray) -> np.ndarray:
+    """``P/J`` [sr] at display heights ``h_src`` (mm) from :func:`_source_table` (held beyond the last field)."""
+    return np.interp(h_src, table[1], table[2])
 
 
 def render_bands(lens, *, sensor_z_mm: float, object_distance_mm: float, film: FilmGrid, panel: PanelGeometry,

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["integral_image", "box_means", "cell_boxes"]
+__all__ = ["integral_image", "box_means", "cell_boxes", "box_taps", "tap_means"]
 
 
 def integral_image(img: np.ndarray) -> np.ndarray:
@@ -92,3 +92,55 @@ def cell_boxes(u_corner: np.ndarray, v_corner: np.ndarray) -> tuple[np.ndarray, 
     ratio = np.divide(ext_u, ext_v, out=np.ones_like(ext_u), where=ext_v > 0)
     half_u, half_v = np.sqrt(area * ratio) / 2, np.sqrt(area / ratio) / 2
     return uc - half_u, uc + half_u, vc - half_v, vc + half_v
+
+
+def box_taps(u0, u1, v0, v1, shape: tuple[int, int], max_taps: int = 16) -> tuple[np.ndarray, np.ndarray] | None:
+    """The texels under each box ``[u0, u1] x [v0, v1]`` (texel coordinates) of an ``(h, w)`` image and their
+    shares of the box: ``(flat, share)``, each ``(T, n)``, such that the box's mean (:func:`box_means`, the parts
+    outside the image counting 0) is ``sum_t share[t] * img.ravel()[flat[t]]`` (:func:`tap_means`).
+
+    The direct form of the same integral (the overlap area of box and texel, divided by the box's area): ``T`` is
+    the product of the most texels a box covers along each axis, e.g. 4 for boxes at most one texel wide. It needs
+    no summed-area table, and the taps serve every image of the grid (e.g. each band's radiance). ``None`` when
+    more than ``max_taps`` would be needed (boxes much larger than a texel: :func:`box_means` is then cheaper).
+    """
+    h, w = (int(v) for v in shape)
+    u0, u1, v0, v1 = (np.asarray(x, dtype=np.float64).ravel() for x in (u0, u1, v0, v1))
+    area = (u1 - u0) * (v1 - v0)
+    if np.any(~(area > 0)):
+        raise ValueError("box_taps: every box needs u0 < u1 and v0 < v1 (finite texel coordinates)")
+
+    def axis(x0, x1, n, k):
+        lo = np.floor(x0)
+        idx, share = [], []
+        for a in range(max(1, k)):
+            t = lo + a                                          # texel t covers [t, t + 1)
+            ov = np.clip(np.minimum(x1, t + 1.0) - np.maximum(x0, t), 0.0, None)
+            ov[(t < 0) | (t > n - 1)] = 0.0
+            idx.append(np.clip(t, 0, n - 1).astype(np.int64))
+            share.append(ov)
+        return idx, share
+
+    nu = int(np.max(np.ceil(u1) - np.floor(u0))) if u0.size else 1
+    nv = int(np.max(np.ceil(v1) - np.floor(v0))) if v0.size else 1
+    if nu * nv > max_taps:
+        return None
+    ju, su = axis(u0, u1, w, nu)
+    iv, sv = axis(v0, v1, h, nv)
+    flat = np.empty((len(iv) * len(ju), u0.size), dtype=np.int64)
+    share = np.empty((len(iv) * len(ju), u0.size))
+    for b, (i, s_v) in enumerate(zip(iv, sv)):
+        for a, (j, s_u) in enumerate(zip(ju, su)):
+            np.add(i * w, j, out=flat[b * len(ju) + a])
+            np.multiply(s_v, s_u, out=share[b * len(ju) + a])
+    share /= area
+    return flat, share
+
+
+def tap_means(img: np.ndarray, flat: np.ndarray, share: np.ndarray) -> np.ndarray:
+    """The box means ``sum_t share[t] * img.ravel()[flat[t]]`` of :func:`box_taps` (float64)."""
+    src = np.asarray(img).ravel()
+    out = share[0] * src.take(flat[0])
+    for t in range(1, flat.shape[0]):
+        out += share[t] * src.take(flat[t])
+    return out

@@ -58,6 +58,7 @@ __all__ = [
     "MatrixWeights",
     "low_rank_operator",
     "apply_tiles_bands",
+    "split_apply_tiles_bands",
     "brute_force_sv_convolution",
     "pixel_polar",
     "bin_kernels",
@@ -341,8 +342,9 @@ class LowRankSVPSF:
         if not self.node_exact:
             self._otf(*self.fft_shape(), workers)
 
-    def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
-        """Blur ``source`` (H, W); returns the (H, W) result (energy leaving the grid is lost)."""
+    def apply(self, source: np.ndarray, *, workers: int | None = None, fft_dtype=np.float64) -> np.ndarray:
+        """Blur ``source`` (H, W); returns the (H, W) result (energy leaving the grid is lost; ``fft_dtype``:
+        :func:`apply_tiles_bands`)."""
         src = np.asarray(source, dtype=np.float64)
         if src.shape != self.shape:
             raise ValueError(f"source: expected shape {self.shape}, got {src.shape}")
@@ -351,7 +353,7 @@ class LowRankSVPSF:
         out = np.empty(self.shape)
         h, w = self.shape
         for r0, r1, c0, c1, block in self.apply_tiles(lambda a, b, c, d: src[a:b, c:d], (0, h), (0, w),
-                                                      workers=workers):
+                                                      workers=workers, fft_dtype=fft_dtype):
             out[r0:r1, c0:c1] = block
         return out
 
@@ -454,12 +456,9 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
     r = op0.half_px
     fh, fw = op0.fft_shape()
     th, tw = fh - 2 * r, fw - 2 * r
-    coeffs = [None if op.node_kernels is not None and op.node_exact else np.ascontiguousarray(op.node_coeffs.T)
-              for op in ops]                                                   # (K, N)
     n_nodes = op0.n_nodes
     for op in ops:
         op.stats = {"tiles": 0, "node_tiles": 0}
-    buf = np.zeros((fh, fw), dtype=real)
     for r0 in range(rows[0], rows[1], th):
         r1 = min(r0 + th, rows[1])
         for c0 in range(cols[0], cols[1], tw):
@@ -516,20 +515,30 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
                     if not np.any(flat):
                         yield b, r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
                         continue
-                    ws = wts * flat[None, :]
+                    # the coefficient maps c_k = sum_n a_nk w_n S (eq. 3) of a batch of eigen-PSFs at once: the tile's
+                    # weighted sources as a sparse (pixels x nodes) matrix times the node coefficients
+                    m = wts.shape[0]
+                    ws = sp.csr_matrix(((wts * flat[None, :]).T.ravel(), idx.T.ravel(), np.arange(0, m * npix + 1, m)),
+                                       shape=(npix, n_nodes))
                     otf = op._otf(fh, fw, workers, real)
                     acc = None
-                    buf.fill(0.0)
-                    for k in range(op.rank):
-                        ck = np.sum(ws * coeffs[b][k][idx], axis=0)
-                        otf_k = otf[k] if otf is not None else sfft.rfft2(op.eigen_psfs[k], s=(fh, fw),
-                                                                          workers=workers).astype(otf_dtype(real))
-                        buf[orow:orow + dh, ocol:ocol + dw] = ck.reshape(dh, dw)
-                        a = sfft.rfft2(buf, workers=workers)
-                        if acc is None:
-                            acc = a * otf_k
-                        else:
-                            acc += a * otf_k
+                    step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
+                    for k0 in range(0, op.rank, step):
+                        k1 = min(op.rank, k0 + step)
+                        ck = ws @ op.node_coeffs[:, k0:k1]                              # (npix, k1 - k0)
+                        stack = np.zeros((k1 - k0, fh, fw), dtype=real)
+                        stack[:, orow:orow + dh, ocol:ocol + dw] = ck.T.reshape(k1 - k0, dh, dw)
+                        del ck
+                        spec = sfft.rfft2(stack, workers=workers)
+                        del stack
+                        otf_k = otf[k0:k1] if otf is not None else sfft.rfft2(
+                            op.eigen_psfs[k0:k1], s=(fh, fw), workers=workers).astype(otf_dtype(real))
+                        for j in range(k1 - k0):
+                            if acc is None:
+                                acc = spec[j] * otf_k[j]
+                            else:
+                                acc += spec[j] * otf_k[j]
+                        del spec
                 full = sfft.irfft2(acc, s=(fh, fw), workers=workers)
                 yield b, r0, r1, c0, c1, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0]
 
@@ -707,13 +716,15 @@ class SplitSVPSF:
         if self.tail is not None:
             self.tail.release()
 
-    def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
+    def apply(self, source: np.ndarray, *, workers: int | None = None, fft_dtype=np.float64) -> np.ndarray:
+        """Blur ``source`` (the grid's shape): core and tail (``fft_dtype``: the FFTs' precision of both)."""
         src = np.asarray(source, dtype=np.float64)
         if src.shape != self.shape:
             raise ValueError(f"source: expected shape {self.shape}, got {src.shape}")
         out = np.empty(self.shape)
         for part, r0, r1, c0, c1, block in self.apply_tiles(lambda a, b, c, d: src[a:b, c:d], (0, self.shape[0]),
-                                                            (0, self.shape[1]), workers=workers):
+                                                            (0, self.shape[1]), workers=workers,
+                                                            fft_dtype=fft_dtype, tail_fft_dtype=fft_dtype):
             if part == "core":
                 out[r0:r1, c0:c1] = block
             else:
@@ -760,9 +771,9 @@ class SplitSVPSF:
                     self._add_blocks(out, r0, a, source_at(r0, r1, a, min(c1, a + cw)))
         return out
 
-    def tail_image(self, coarse_source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
+    def tail_image(self, coarse_source: np.ndarray, *, workers: int | None = None, fft_dtype=np.float64) -> np.ndarray:
         """The tail on the coarse grid, per fine pixel (divided by ``factor²``)."""
-        return self.tail.apply(coarse_source, workers=workers) / (self.factor * self.factor)
+        return self.tail.apply(coarse_source, workers=workers, fft_dtype=fft_dtype) / (self.factor * self.factor)
 
     def tail_at(self, tail_c: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """The tail interpolated (bilinear, edge values held) onto the fine rectangle ``[r0, r1) x [c0, c1)``.
@@ -785,27 +796,54 @@ class SplitSVPSF:
 
     def apply_tiles(self, source_at: Callable[[int, int, int, int], np.ndarray], rows: tuple[int, int],
                     cols: tuple[int, int], *, workers: int | None = None, strip_rows: int = 256,
-                    fft_dtype=np.float64):
+                    fft_dtype=np.float64, tail_fft_dtype=np.float64):
         """Yield ``(part, r0, r1, c0, c1, block)``: first the core on tiles covering ``rows x cols``
         (``part == "core"``), then the tail on strips of it (``"tail"``, to be added).
 
         ``source_at(r0, r1, c0, c1)``: the fine source on a rectangle inside the grid. The source the
         core's tiles evaluate is summed into the tail's coarse grid on the way (each pixel's source is
         computed once, plus the tiles' halos and whatever of the grid lies outside ``rows x cols``).
-        ``fft_dtype``: the core's FFT precision (:meth:`LowRankSVPSF.apply_tiles`); the tail runs in float64.
+        ``fft_dtype``, ``tail_fft_dtype``: the core's and the tail's FFT precision (:func:`apply_tiles_bands`).
         """
-        coarse = np.zeros(self.tail.shape) if self.tail is not None else None
-        on_source = None if coarse is None else (lambda r0, r1, c0, c1, src: self._add_blocks(coarse, r0, c0, src))
-        for r0, r1, c0, c1, block in self.core.apply_tiles(source_at, rows, cols, workers=workers,
-                                                           on_source=on_source, fft_dtype=fft_dtype):
-            yield "core", r0, r1, c0, c1, block
-        if coarse is None:
-            return
-        self.coarse_source(source_at, strip_rows=strip_rows, skip=(rows, cols), into=coarse)
-        tail_c = self.tail_image(coarse, workers=workers)
+        for _, part, r0, r1, c0, c1, block in split_apply_tiles_bands([self], lambda b, *a: source_at(*a), rows, cols,
+                                                                      workers=workers, strip_rows=strip_rows,
+                                                                      fft_dtype=fft_dtype,
+                                                                      tail_fft_dtype=tail_fft_dtype):
+            yield part, r0, r1, c0, c1, block
+
+
+def split_apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int], np.ndarray],
+                            rows: tuple[int, int], cols: tuple[int, int], *, workers: int | None = None,
+                            strip_rows: int = 256, fft_dtype=np.float64, tail_fft_dtype=np.float64,
+                            release_tails: bool = False):
+    """:meth:`SplitSVPSF.apply_tiles` of several operators (e.g. one per band) whose cores share a layout, tile-major:
+    yield ``(b, part, r0, r1, c0, c1, block)``, first every operator's core on each tile in turn
+    (:func:`apply_tiles_bands`: a tile's pixel-to-node weights once for all), then each operator's tail on strips.
+
+    ``sources_at(b, r0, r1, c0, c1)``: operator ``b``'s fine source. Each operator's coarse plane collects its
+    core tiles' source on the way (all planes are held until the tails run; the tails run one after another;
+    ``release_tails``: each tail's cached transforms are dropped once its image is made, so they do not add up).
+    """
+    coarse = [np.zeros(op.tail.shape) if op.tail is not None else None for op in ops]
+
+    def on_source(b, r0, r1, c0, c1, src):
+        if coarse[b] is not None:
+            ops[b]._add_blocks(coarse[b], r0, c0, src)
+
+    for b, r0, r1, c0, c1, block in apply_tiles_bands([op.core for op in ops], sources_at, rows, cols,
+                                                      workers=workers, on_source=on_source, fft_dtype=fft_dtype):
+        yield b, "core", r0, r1, c0, c1, block
+    for b, op in enumerate(ops):
+        if coarse[b] is None:
+            continue
+        op.coarse_source(lambda *a, b=b: sources_at(b, *a), strip_rows=strip_rows, skip=(rows, cols), into=coarse[b])
+        tail_c = op.tail_image(coarse[b], workers=workers, fft_dtype=tail_fft_dtype)
+        coarse[b] = None
+        if release_tails:
+            op.tail.release()
         for r0 in range(rows[0], rows[1], strip_rows):
             r1 = min(rows[1], r0 + strip_rows)
-            yield "tail", r0, r1, cols[0], cols[1], self.tail_at(tail_c, r0, r1, cols[0], cols[1])
+            yield b, "tail", r0, r1, cols[0], cols[1], op.tail_at(tail_c, r0, r1, cols[0], cols[1])
 
 
 def core_tail_window(radius_px, core_half_px: float, taper_px: float = 3.0):

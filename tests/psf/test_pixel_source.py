@@ -81,3 +81,23 @@ def test_in_focus_fast_image_is_the_pixel_integral_of_the_texels(thin_lens):
     # measured: box 5e-14 (supersample 1), 3e-6 (2); point 12 % (1), 4.5 % (3)
     assert err[1, "box"] < 1e-9 and err[2, "box"] < 1e-4, err
     assert err[1, "point"] > 0.05 and err[3, "point"] > 0.02, err
+
+
+def test_box_taps_give_the_exact_means_without_a_table():
+    """The direct overlap form (box_taps / tap_means) against the reference and the summed-area table, boxes up to
+    ~2.5 texels wide and partly off the image; too many taps -> None."""
+    from simcapture.psf.pixel_source import box_taps, tap_means
+
+    rng = np.random.default_rng(3)
+    img = rng.random((7, 9)).astype(np.float32)
+    lo_u, lo_v = rng.uniform(-1.5, 9.5, 40), rng.uniform(-1.5, 7.5, 40)
+    boxes = np.stack([lo_u, lo_u + rng.uniform(0.05, 2.5, 40), lo_v, lo_v + rng.uniform(0.05, 1.0, 40)])
+    flat, share = box_taps(*boxes, img.shape)
+    assert flat.shape[0] == 4 * 2                         # <= 4 texels along u, <= 2 along v
+    got = tap_means(img, flat, share)
+    want = [exact_box_mean(img.astype(np.float64), *b) for b in boxes.T]
+    assert got == pytest.approx(want, rel=1e-12, abs=1e-14)
+    assert got == pytest.approx(box_means(integral_image(img), *boxes), rel=1e-10, abs=1e-13)
+    assert box_taps(*boxes, img.shape, max_taps=4) is None
+    with pytest.raises(ValueError, match="u0 < u1"):
+        box_taps([1.0], [1.0], [0.0], [1.0], img.shape)
