@@ -123,9 +123,13 @@ def test_render_is_independent_of_the_tile_and_the_budget_is_checked(thin_lens):
     fr.settings = FastSettings(**{**fr.info["settings"], "memory_gb": None})
     plan = fr.plan_tiles
     fr.plan_tiles = lambda *a, **k: {**plan(*a, **k), "tile_px": 32}    # 16 film px: many tiles
-    small, info = fr.render_bands(disp, panel, dtype=np.float32)
+    small, info = fr.render_bands(disp, panel, dtype=np.float32, fft_dtype=np.float64)
     assert small.dtype == np.float32 and info["tile_px"] == 32
     np.testing.assert_allclose(small, big, rtol=2e-6, atol=1e-7 * big.max())
+    # a float32 result runs float32 FFTs by default: their rounding (~1e-7 of the peak), not more
+    fast32, _ = fr.render_bands(disp, panel, dtype=np.float32)
+    err = np.abs(fast32 - big)
+    assert err.max() < 2e-6 * big.max() and err.max() > 0.0
 
 
 def test_working_memory_does_not_grow_with_the_image(thin_lens):
