@@ -61,6 +61,7 @@ def run_capture(args, cache_dir: Path, out_dir: Path, root: Path = ROOT) -> dict
         raise RuntimeError(f"capture failed (exit {proc.returncode}): {' '.join(cmd)}\n{out[-3000:]}")
     rec = json.loads((out_dir / "capture.json").read_text())
     return {"command": " ".join(cmd[1:]), "wall_s": wall, "peak_rss_bytes": int(ru.ru_maxrss) * 1024,
+            "cpu_s": ru.ru_utime + ru.ru_stime,
             "times_s": rec["times_s"], "fast": rec["fast"], "bands": len(rec["bands"]["per_band"]),
             "self_reported_peak_rss_bytes": rec.get("peak_rss_bytes"), "total_rel_error": rec.get("total_rel_error"),
             "peak_rss_after_stage_bytes": rec.get("peak_rss_after_stage_bytes"),

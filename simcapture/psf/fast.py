@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 import zipfile
 from dataclasses import asdict, dataclass
@@ -448,8 +449,8 @@ class FastRenderer:
 
         The stages: :meth:`_traced_map_and_padding` (the PSF map out to where the display's image ends,
         and the padding of the film grid), then per band :meth:`_band_operator` (the eigen-PSF operator,
-        from :func:`_node_kernels`) and :func:`_source_heights` and :func:`_pj_at` (display height and ``P/J`` of each padded
-        film pixel).
+        from :func:`_node_kernels`) and the source tables (:func:`_source_heights`, :func:`_pj_at`: display height and
+        ``P/J`` of each padded film pixel).
         """
         key = panel.key
         if key == self._panel_key:
@@ -756,7 +757,8 @@ class FastRenderer:
             out[q0:q1] = inside.reshape(q1 - q0, ss, W, ss).mean(axis=(1, 3))
         return out
 
-    def plan_tiles(self, n_bands: int | None = None, out_itemsize: int = 8, band_source_bytes: int = 0) -> dict:
+    def plan_tiles(self, n_bands: int | None = None, out_itemsize: int = 8, band_source_bytes: int = 0,
+                   threads: int = 1) -> dict:
         """The streamed convolution's tile size and band group for the memory budget, and the memory it plans for
         (bytes).
 
@@ -766,7 +768,8 @@ class FastRenderer:
         :meth:`_band_source_bytes`); per tile: the
         core's cached eigen-PSF transforms (per band of the group when its tiles need them) and FFT buffers
         (:meth:`~simcapture.psf.svconv.LowRankSVPSF.tile_bytes`; the node-kernel transforms' cache is shared by the
-        group). Of the tiles (64-1024 px, powers of two) whose working memory fits :data:`PLAN_MARGIN` of what the
+        group), once more per further thread (``threads`` tiles at once). Of the tiles (64-1024 px, powers of two)
+        whose working memory fits :data:`PLAN_MARGIN` of what the
         budget leaves, the one of least estimated work
         (:meth:`~simcapture.psf.svconv.LowRankSVPSF.tile_cost`: a large tile touches more nodes, one FFT each; a
         small one pays the halo) is taken (ties: the larger), in the largest group (all bands, else fewer) that fits.
@@ -791,7 +794,8 @@ class FastRenderer:
             rings = getattr(getattr(core.weights, "nodes", None), "ring_radii_px", None)
             by_node = core.node_kernels is not None and rings is not None and rings.size > 1 and (
                 (fh / float(np.mean(np.diff(rings))) + 2.0) * (fw / float(np.mean(np.diff(rings))) + 2.0) < core.rank)
-            return max(core.tile_bytes(t) + (0 if by_node else (g - 1) * eigen), tail_b)
+            per_thread = 300 * fh * fw                      # LowRankSVPSF.tile_bytes' buffers, for each further thread
+            return max(core.tile_bytes(t) + (0 if by_node else (g - 1) * eigen) + (threads - 1) * per_thread, tail_b)
 
         rss = current_rss_bytes()
         tile = None
@@ -807,7 +811,8 @@ class FastRenderer:
                              f"{rss / 1e9:.2f} GB, the output planes need {out_b / 1e9:.2f} GB, "
                              f"the smallest tile {core.tile_bytes(64) / 1e9:.2f} GB and the tail "
                              f"{tail_b / 1e9:.2f} GB (each within {PLAN_MARGIN:.0%} of what is left); raise memory_gb")
-        return {"tile_px": tile, "band_group": g, "budget_bytes": budget, "fixed_bytes": fixed, "output_bytes": out_b,
+        return {"tile_px": tile, "band_group": g, "threads": int(threads), "budget_bytes": budget, "fixed_bytes": fixed,
+                "output_bytes": out_b,
                 "tile_bytes": work(tile, g)}
 
     def _band_source_bytes(self, texture_shape: tuple[int, int], panel: PanelGeometry) -> int:
@@ -828,7 +833,8 @@ class FastRenderer:
         ``background_radiance``: scalar or (B,) radiance outside the image area (panel black level).
         Returns the irradiance (``dtype``; float32 halves the output planes, the only memory that grows
         with the image) and an info dict (timings, negative-energy fraction, tile size, memory plan).
-        ``workers``: FFT threads (scipy.fft; -1: all cores, as the traced path's LLVM back end uses them).
+        ``workers``: threads (-1: all cores, at most 4, as the traced path's LLVM back end uses them): that many tiles
+        run at once (:func:`~simcapture.psf.svconv.apply_tiles_bands`), the tail's FFTs on that many threads.
         Bands and tiles are streamed, tile-major over a group of bands (all of them when the memory plan
         allows, :meth:`plan_tiles`): each output tile's node weights and source geometry are computed once for
         the group, then per band its source, core convolution and box average on the tile alone, its source
@@ -857,13 +863,16 @@ class FastRenderer:
         out = np.zeros((nb, q_1 - q_0, p_1 - p_0), dtype=dtype)
         fft_dtype = (np.float32 if out.dtype == np.float32 else np.float64) if fft_dtype is None else fft_dtype
         rads = [self._display_radiance(x, panel) if self.settings.source_filter == "box" else None for x in bands]
-        plan = self.plan_tiles(nb, out.itemsize, max(self._band_source_bytes(np.shape(x), panel) for x in bands))
+        threads = 1 if workers is None else min(4, os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
+        per_band = max(self._band_source_bytes(np.shape(x), panel) for x in bands)
+        plan = self.plan_tiles(nb, out.itemsize, per_band, threads)
         neg = 0.0
         tot = 0.0
         pad = self.pad_px
         rows, cols = (pad + q_0 * ss, pad + q_1 * ss), (pad + p_0 * ss, pad + p_1 * ss)
         tile = plan["tile_px"] // ss * ss                    # whole film pixels per tile
         release = plan["tile_bytes"] * nb > 0.25 * plan["budget_bytes"]
+        threads = plan["threads"]
         # groups of consecutive bands whose cores share the node layout run tile-major (each tile's node weights
         # and source geometry once for the group); at most the plan's band group
         groups: list[list[int]] = []
@@ -885,15 +894,19 @@ class FastRenderer:
             if self.settings.source_filter != "box":
                 for b in g:
                     rads[b] = self._display_radiance(bands[b], panel)
-            memo = {}                                          # the source geometry of the last tile, for the group
+            # per thread: the source geometry of its last tile, for the group's bands (summed-area tables shared)
+            local, sat = threading.local(), {}
 
-            def sources_at(j, r0, r1, c0, c1, g=g, memo=memo):
+            def sources_at(j, r0, r1, c0, c1, g=g, local=local, sat=sat):
                 b = g[j]
+                memo = local.__dict__
+                memo.setdefault("sat", sat)
                 return self._source_region(b, rads[b], panel, float(bg[b]), (r0, r1, c0, c1), memo=memo)
 
             for j, part, r0, r1, c0, c1, img in split_apply_tiles_bands(ops, sources_at, rows, cols, workers=workers,
                                                                         strip_rows=strip, fft_dtype=fft_dtype,
-                                                                        tail_fft_dtype=fft_dtype, release_tails=release):
+                                                                        tail_fft_dtype=fft_dtype, release_tails=release,
+                                                                        threads=threads):
                 b, op = g[j], ops[j]
                 h, w = (r1 - r0) // ss, (c1 - c0) // ss
                 if ss > 1:

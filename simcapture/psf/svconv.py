@@ -42,6 +42,9 @@ convolution ``E = S * K``).
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict, deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -388,8 +391,10 @@ class LowRankSVPSF:
     def _node_otf(self, n: int, fh: int, fw: int, workers, real=np.float64):
         """Transform of node ``n``'s kernel at FFT size ``(fh, fw)`` (complex of ``real``'s precision), from a
         least-recently-used cache."""
-        from collections import OrderedDict
+        with _CACHE_LOCK:                                    # tiles may run in threads (apply_tiles_bands)
+            return self._node_otf_locked(n, fh, fw, workers, real)
 
+    def _node_otf_locked(self, n: int, fh: int, fw: int, workers, real):
         key = (fh, fw, np.dtype(real).str)
         if self._node_otfs is None or self._node_otfs[0] != key:
             self._node_otfs = (key, OrderedDict())
@@ -409,15 +414,20 @@ class LowRankSVPSF:
         if nbytes > self.OTF_CACHE_BYTES:
             return None
         key = (fh, fw, np.dtype(real).str)
-        if self._otf_cache is None or self._otf_cache[0] != key:
-            otf = sfft.rfft2(self.eigen_psfs, s=(fh, fw), axes=(-2, -1), workers=workers)
-            self._otf_cache = (key, otf.astype(otf_dtype(real), copy=False))
-        return self._otf_cache[1]
+        with _CACHE_LOCK:
+            if self._otf_cache is None or self._otf_cache[0] != key:
+                otf = sfft.rfft2(self.eigen_psfs, s=(fh, fw), axes=(-2, -1), workers=workers)
+                self._otf_cache = (key, otf.astype(otf_dtype(real), copy=False))
+            return self._otf_cache[1]
 
     def release(self) -> None:
         """Drop the cached eigen-PSF and node-kernel transforms (they are rebuilt on the next use)."""
         self._otf_cache = None
         self._node_otfs = None
+
+
+#: guards the operators' transform caches (tiles of :func:`apply_tiles_bands` may run in threads)
+_CACHE_LOCK = threading.RLock()
 
 
 def otf_dtype(real) -> np.dtype:
@@ -430,7 +440,8 @@ BATCH_BYTES = 16 * 2**20
 
 
 def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int], np.ndarray], rows: tuple[int, int],
-                      cols: tuple[int, int], *, workers: int | None = None, on_source=None, fft_dtype=np.float64):
+                      cols: tuple[int, int], *, workers: int | None = None, on_source=None, fft_dtype=np.float64,
+                      threads: int = 1):
     """Yield ``(b, r0, r1, c0, c1, block)``: the blurred images of several operators (e.g. one per band) on tiles
     covering ``rows x cols``, tile-major: every operator's block of a tile before the next tile.
 
@@ -445,6 +456,9 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
     a few nodes), each with its node's weighted source (the tile's dense per-node weights, formed once per tile).
     ``fft_dtype``: ``np.float32`` runs the FFTs and the frequency-domain sums in single precision (the weighted
     sources are formed in float64; the transforms of the kernels are cast from float64 ones).
+    ``threads`` > 1: that many tiles run at once in a thread pool (each tile's FFTs on one thread; ``sources_at`` and
+    the operators' transform caches are called from those threads, ``on_source`` under a lock); the blocks come back
+    in tile order, the same numbers as one thread.
     """
     op0 = ops[0]
     if any(not op0.same_layout(op) for op in ops[1:]):
@@ -459,88 +473,114 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
     n_nodes = op0.n_nodes
     for op in ops:
         op.stats = {"tiles": 0, "node_tiles": 0}
-    for r0 in range(rows[0], rows[1], th):
-        r1 = min(r0 + th, rows[1])
-        for c0 in range(cols[0], cols[1], tw):
-            c1 = min(c0 + tw, cols[1])
-            ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
-            dh, dw = ir1 - ir0, ic1 - ic0
-            orow, ocol = ir0 - (r0 - r), ic0 - (c0 - r)
-            idx, wts = op0.weights.entries(ir0, ir1, ic0, ic1)
-            npix = wts.shape[1]
-            dense = None                         # (nodes with weight, npix): each node's weight, once per tile
-            for b, op in enumerate(ops):
-                src = np.asarray(sources_at(b, ir0, ir1, ic0, ic1), dtype=np.float64)
-                if on_source is not None:
+    lock = threading.Lock()
+    fft_workers = 1 if threads > 1 else workers
+
+    def run_tile(r0, r1, c0, c1):
+        ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
+        dh, dw = ir1 - ir0, ic1 - ic0
+        orow, ocol = ir0 - (r0 - r), ic0 - (c0 - r)
+        idx, wts = op0.weights.entries(ir0, ir1, ic0, ic1)
+        npix = wts.shape[1]
+        dense = None                         # (nodes with weight, npix): each node's weight, once per tile
+        out = []
+        for b, op in enumerate(ops):
+            src = np.asarray(sources_at(b, ir0, ir1, ic0, ic1), dtype=np.float64)
+            if on_source is not None:
+                with lock:                               # tiles share the coarse blocks along their edges
                     on_source(b, r0, r1, c0, c1, src[r0 - ir0:r1 - ir0, c0 - ic0:c1 - ic0])
-                flat = src.ravel()
-                by_node = op.node_kernels is not None
-                if by_node:
-                    if dense is None:
-                        near = np.flatnonzero(np.bincount(idx.ravel(), weights=np.abs(wts).ravel(),
-                                                          minlength=n_nodes) > 0)
-                        local = np.zeros(n_nodes, dtype=np.int64)
-                        local[near] = np.arange(near.size)
-                        dense = np.bincount((local[idx] * npix + np.arange(npix)[None, :]).ravel(),
-                                            weights=wts.ravel(), minlength=near.size * npix)
-                        dense = dense[:near.size * npix].reshape(near.size, npix)
-                    # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
-                    lit = (np.abs(dense) @ np.abs(flat)) > 0
-                    by_node = op.node_exact or int(lit.sum()) < op.rank
-                op.stats["tiles"] += 1
-                op.stats["node_tiles"] += int(by_node)
-                if by_node:
-                    terms = np.flatnonzero(lit)
-                    if terms.size == 0:                                    # no light on this tile's sources
-                        yield b, r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
-                        continue
-                    acc = None
-                    step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
-                    for j0 in range(0, terms.size, step):                # FFTs in batches of bounded memory
-                        part = terms[j0:j0 + step]
-                        stack = np.zeros((part.size, fh, fw), dtype=real)
-                        for j, t in enumerate(part):
-                            np.multiply(dense[t].reshape(dh, dw), src, out=stack[j, orow:orow + dh, ocol:ocol + dw],
-                                        casting="same_kind")
-                        spec = sfft.rfft2(stack, workers=workers)
-                        del stack
-                        for j, t in enumerate(part):
-                            term = spec[j] * op._node_otf(int(near[t]), fh, fw, workers, real)
-                            if acc is None:
-                                acc = term
-                            else:
-                                acc += term
-                        del spec
-                else:
-                    if not np.any(flat):
-                        yield b, r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
-                        continue
-                    # the coefficient maps c_k = sum_n a_nk w_n S (eq. 3) of a batch of eigen-PSFs at once: the tile's
-                    # weighted sources as a sparse (pixels x nodes) matrix times the node coefficients
-                    m = wts.shape[0]
-                    ws = sp.csr_matrix(((wts * flat[None, :]).T.ravel(), idx.T.ravel(), np.arange(0, m * npix + 1, m)),
-                                       shape=(npix, n_nodes))
-                    otf = op._otf(fh, fw, workers, real)
-                    acc = None
-                    step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
-                    for k0 in range(0, op.rank, step):
-                        k1 = min(op.rank, k0 + step)
-                        ck = ws @ op.node_coeffs[:, k0:k1]                              # (npix, k1 - k0)
-                        stack = np.zeros((k1 - k0, fh, fw), dtype=real)
-                        stack[:, orow:orow + dh, ocol:ocol + dw] = ck.T.reshape(k1 - k0, dh, dw)
-                        del ck
-                        spec = sfft.rfft2(stack, workers=workers)
-                        del stack
-                        otf_k = otf[k0:k1] if otf is not None else sfft.rfft2(
-                            op.eigen_psfs[k0:k1], s=(fh, fw), workers=workers).astype(otf_dtype(real))
-                        for j in range(k1 - k0):
-                            if acc is None:
-                                acc = spec[j] * otf_k[j]
-                            else:
-                                acc += spec[j] * otf_k[j]
-                        del spec
-                full = sfft.irfft2(acc, s=(fh, fw), workers=workers)
-                yield b, r0, r1, c0, c1, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0]
+            flat = src.ravel()
+            by_node = op.node_kernels is not None
+            if by_node:
+                if dense is None:
+                    near = np.flatnonzero(np.bincount(idx.ravel(), weights=np.abs(wts).ravel(),
+                                                      minlength=n_nodes) > 0)
+                    local = np.zeros(n_nodes, dtype=np.int64)
+                    local[near] = np.arange(near.size)
+                    dense = np.bincount((local[idx] * npix + np.arange(npix)[None, :]).ravel(),
+                                        weights=wts.ravel(), minlength=near.size * npix)
+                    dense = dense[:near.size * npix].reshape(near.size, npix)
+                # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
+                lit = (np.abs(dense) @ np.abs(flat)) > 0
+                by_node = op.node_exact or int(lit.sum()) < op.rank
+            if by_node:
+                terms = np.flatnonzero(lit)
+                if terms.size == 0:                                    # no light on this tile's sources
+                    out.append((b, np.zeros((r1 - r0, c1 - c0)), by_node))
+                    continue
+                acc = None
+                step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
+                for j0 in range(0, terms.size, step):                # FFTs in batches of bounded memory
+                    part = terms[j0:j0 + step]
+                    stack = np.zeros((part.size, fh, fw), dtype=real)
+                    for j, t in enumerate(part):
+                        np.multiply(dense[t].reshape(dh, dw), src, out=stack[j, orow:orow + dh, ocol:ocol + dw],
+                                    casting="same_kind")
+                    spec = sfft.rfft2(stack, workers=fft_workers)
+                    del stack
+                    for j, t in enumerate(part):
+                        term = spec[j] * op._node_otf(int(near[t]), fh, fw, fft_workers, real)
+                        if acc is None:
+                            acc = term
+                        else:
+                            acc += term
+                    del spec
+            else:
+                if not np.any(flat):
+                    out.append((b, np.zeros((r1 - r0, c1 - c0)), by_node))
+                    continue
+                # the coefficient maps c_k = sum_n a_nk w_n S (eq. 3) of a batch of eigen-PSFs at once: the tile's
+                # weighted sources as a sparse (pixels x nodes) matrix times the node coefficients
+                m = wts.shape[0]
+                ws = sp.csr_matrix(((wts * flat[None, :]).T.ravel(), idx.T.ravel(), np.arange(0, m * npix + 1, m)),
+                                   shape=(npix, n_nodes))
+                otf = op._otf(fh, fw, fft_workers, real)
+                acc = None
+                step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
+                for k0 in range(0, op.rank, step):
+                    k1 = min(op.rank, k0 + step)
+                    ck = ws @ op.node_coeffs[:, k0:k1]                              # (npix, k1 - k0)
+                    stack = np.zeros((k1 - k0, fh, fw), dtype=real)
+                    stack[:, orow:orow + dh, ocol:ocol + dw] = ck.T.reshape(k1 - k0, dh, dw)
+                    del ck
+                    spec = sfft.rfft2(stack, workers=fft_workers)
+                    del stack
+                    otf_k = otf[k0:k1] if otf is not None else sfft.rfft2(
+                        op.eigen_psfs[k0:k1], s=(fh, fw), workers=fft_workers).astype(otf_dtype(real))
+                    for j in range(k1 - k0):
+                        if acc is None:
+                            acc = spec[j] * otf_k[j]
+                        else:
+                            acc += spec[j] * otf_k[j]
+                    del spec
+            full = sfft.irfft2(acc, s=(fh, fw), workers=fft_workers)
+            out.append((b, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0], by_node))
+        return out
+
+    tiles = [(r0, min(r0 + th, rows[1]), c0, min(c0 + tw, cols[1]))
+             for r0 in range(rows[0], rows[1], th) for c0 in range(cols[0], cols[1], tw)]
+
+    def emit(rect, blocks):
+        for b, block, by_node in blocks:
+            ops[b].stats["tiles"] += 1
+            ops[b].stats["node_tiles"] += int(by_node)
+            yield (b, *rect, block)
+
+    if threads <= 1:
+        for rect in tiles:
+            yield from emit(rect, run_tile(*rect))
+        return
+    # tiles in a pipeline of ``threads`` threads (numpy and pocketfft release the GIL), handed back in order
+    with ThreadPoolExecutor(threads) as pool:
+        pending = deque()
+        for rect in tiles:
+            pending.append((rect, pool.submit(run_tile, *rect)))
+            if len(pending) > threads:
+                done, fut = pending.popleft()
+                yield from emit(done, fut.result())
+        while pending:
+            done, fut = pending.popleft()
+            yield from emit(done, fut.result())
 
 
 def low_rank_operator(node_kernels: np.ndarray, weights, shape: tuple[int, int], *,
@@ -815,14 +855,15 @@ class SplitSVPSF:
 def split_apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int], np.ndarray],
                             rows: tuple[int, int], cols: tuple[int, int], *, workers: int | None = None,
                             strip_rows: int = 256, fft_dtype=np.float64, tail_fft_dtype=np.float64,
-                            release_tails: bool = False):
+                            release_tails: bool = False, threads: int = 1):
     """:meth:`SplitSVPSF.apply_tiles` of several operators (e.g. one per band) whose cores share a layout, tile-major:
     yield ``(b, part, r0, r1, c0, c1, block)``, first every operator's core on each tile in turn
     (:func:`apply_tiles_bands`: a tile's pixel-to-node weights once for all), then each operator's tail on strips.
 
     ``sources_at(b, r0, r1, c0, c1)``: operator ``b``'s fine source. Each operator's coarse plane collects its
     core tiles' source on the way (all planes are held until the tails run; the tails run one after another;
-    ``release_tails``: each tail's cached transforms are dropped once its image is made, so they do not add up).
+    ``release_tails``: each tail's cached transforms are dropped once its image is made, so they do not add up;
+    ``threads``: the cores' tiles in that many threads, :func:`apply_tiles_bands`).
     """
     coarse = [np.zeros(op.tail.shape) if op.tail is not None else None for op in ops]
 
@@ -831,7 +872,8 @@ def split_apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int,
             ops[b]._add_blocks(coarse[b], r0, c0, src)
 
     for b, r0, r1, c0, c1, block in apply_tiles_bands([op.core for op in ops], sources_at, rows, cols,
-                                                      workers=workers, on_source=on_source, fft_dtype=fft_dtype):
+                                                      workers=workers, on_source=on_source, fft_dtype=fft_dtype,
+                                                      threads=threads):
         yield b, "core", r0, r1, c0, c1, block
     for b, op in enumerate(ops):
         if coarse[b] is None:
