@@ -83,3 +83,27 @@ def test_tile_cost_has_its_minimum_between_halo_and_node_count():
     eig = dataclasses.replace(op, node_kernels=None)
     c2 = {t: eig.tile_cost(t) for t in (64, 128, 256, 512, 1024)}
     assert min(c2, key=c2.get) >= 256 and c2[64] > 1.15 * min(c2.values()), c2
+
+
+def test_tile_major_bands_and_threads_give_each_operators_own_result():
+    """apply_tiles_bands: two operators of one layout (node weights shared per tile), per node and by eigen-PSFs,
+    tile-major and in 2 threads, equal each operator applied alone; a different layout is refused."""
+    from simcapture.psf.svconv import apply_tiles_bands
+
+    ops = [_operator(), _operator(keep_nodes=False)]
+    ops[1].node_coeffs = ops[1].node_coeffs * 0.5                        # another band: half the light
+    imgs = [_image(), _image(zero_half=True)]
+    alone = [_apply(op, img, np.float64)[0] for op, img in zip(ops, imgs)]
+    for threads in (1, 2):
+        out = np.zeros((2, *SHAPE))
+        order = []
+        for b, r0, r1, c0, c1, block in apply_tiles_bands(ops, lambda b, r0, r1, c0, c1: imgs[b][r0:r1, c0:c1],
+                                                          (0, SHAPE[0]), (0, SHAPE[1]), threads=threads):
+            out[b, r0:r1, c0:c1] = block
+            order.append((r0, c0, b))
+        assert order == sorted(order)                                     # tile-major, bands in order, any threads
+        np.testing.assert_allclose(out, np.stack(alone), rtol=1e-12, atol=1e-14 * alone[0].max())
+    assert ops[0].stats["node_tiles"] == ops[0].stats["tiles"] > 0 and ops[1].stats["node_tiles"] == 0
+    moved = dataclasses.replace(ops[0], weights=PolarWeights(ops[0].weights.nodes, SHAPE, (CENTER[0] + 1, CENTER[1])))
+    with pytest.raises(ValueError, match="share"):
+        next(apply_tiles_bands([ops[0], moved], lambda b, *a: imgs[0][a[0]:a[1], a[2]:a[3]], (0, 8), (0, 8)))
