@@ -50,6 +50,7 @@ def run_capture(args, cache_dir: Path, out_dir: Path, root: Path = ROOT) -> dict
            "--out", str(out_dir), "-D", f"resolution={args.resolution}", "-D", f"memory_gb={args.memory_gb}",
            "-D", f"gt_spp={args.gt_spp}", "-D", f"bands={args.bands}", "-D", f"image={args.image}",
            "-D", f"fast_supersample={args.fast_supersample}"]
+    cmd += [x for d in getattr(args, "define", None) or [] for x in ("-D", d)]      # further -D name=value
     env = {**os.environ, "SIMCAPTURE_PSF_CACHE": str(cache_dir), "PYTHONPATH": str(root)}
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

@@ -70,6 +70,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--gt-spp", type=int, default=4)
     ap.add_argument("--fast-supersample", type=int, default=1)
     ap.add_argument("--cache", default=None, help="PSF cache folder (default: a fresh one, warmed first)")
+    ap.add_argument("--skip-warm-up", action="store_true", help="no warm-up capture (a --cache both sides have filled)")
+    ap.add_argument("-D", "--define", action="append", default=[],
+                    help="further -D name=value of both captures (e.g. noise=none: the raw images then differ only by "
+                         "the band images, not by noise drawn again where the irradiance moved in the last digit)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fullres_stages.json"))
     args = ap.parse_args(argv)
     base = Path(args.base).resolve()
@@ -78,8 +82,10 @@ def main(argv=None) -> dict:
     runs = {"base": [], "this": []}
     with tempfile.TemporaryDirectory(prefix="fullres-stages-") as tmp:
         cache = Path(args.cache) if args.cache else Path(tmp) / "psf-cache"
-        warm = run_capture(args, cache, Path(tmp) / "warm", root=ROOT)
-        print(f"[warm-up, this] wall {warm['wall_s']:.0f} s {_stages(warm)}", flush=True)
+        warm = None if args.skip_warm_up else run_capture(args, cache, Path(tmp) / "warm", root=ROOT)
+        if warm is not None:
+            print(f"[warm-up, this] wall {warm['wall_s']:.0f} s {_stages(warm)}", flush=True)
+            shutil.rmtree(Path(tmp) / "warm", ignore_errors=True)
         for i in range(args.rounds):
             for side, root in (("base", base), ("this", ROOT)):
                 r = run_capture(args, cache, Path(tmp) / f"{side}{i}", root=root)
