@@ -42,6 +42,9 @@ convolution ``E = S * K``).
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict, deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -57,6 +60,8 @@ __all__ = [
     "PolarWeights",
     "MatrixWeights",
     "low_rank_operator",
+    "apply_tiles_bands",
+    "split_apply_tiles_bands",
     "brute_force_sv_convolution",
     "pixel_polar",
     "bin_kernels",
@@ -340,8 +345,9 @@ class LowRankSVPSF:
         if not self.node_exact:
             self._otf(*self.fft_shape(), workers)
 
-    def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
-        """Blur ``source`` (H, W); returns the (H, W) result (energy leaving the grid is lost)."""
+    def apply(self, source: np.ndarray, *, workers: int | None = None, fft_dtype=np.float64) -> np.ndarray:
+        """Blur ``source`` (H, W); returns the (H, W) result (energy leaving the grid is lost; ``fft_dtype``:
+        :func:`apply_tiles_bands`)."""
         src = np.asarray(source, dtype=np.float64)
         if src.shape != self.shape:
             raise ValueError(f"source: expected shape {self.shape}, got {src.shape}")
@@ -350,7 +356,7 @@ class LowRankSVPSF:
         out = np.empty(self.shape)
         h, w = self.shape
         for r0, r1, c0, c1, block in self.apply_tiles(lambda a, b, c, d: src[a:b, c:d], (0, h), (0, w),
-                                                      workers=workers):
+                                                      workers=workers, fft_dtype=fft_dtype):
             out[r0:r1, c0:c1] = block
         return out
 
@@ -360,77 +366,35 @@ class LowRankSVPSF:
 
         ``source_at(r0, r1, c0, c1)`` returns the source on that rectangle of the grid (it is only
         asked for rectangles inside the grid); ``on_source(r0, r1, c0, c1, src)``, if given, receives
-        the source on each output tile's own rectangle (tiles do not overlap there). Per tile, one real FFT per term, accumulated in the
-        frequency domain, and one inverse FFT. The terms are the eigen-PSFs (eq. 3), or -- when the
-        tile's pixels touch fewer nodes than the rank and the node kernels are kept -- the node
-        kernels themselves (eq. 2: exact, no truncation; a tile of a large grid sees a few nodes).
-        ``fft_dtype``: ``np.float32`` runs the FFTs and the frequency-domain sums in single precision (the weighted
-        sources are formed in float64; the transforms of the kernels are cast from float64 ones).
+        the source on each output tile's own rectangle (tiles do not overlap there). The tile loop of
+        :func:`apply_tiles_bands` with this one operator (its docstring: the terms, ``fft_dtype``).
         """
-        h, w = self.shape
-        r = self.half_px
-        fh, fw = self.fft_shape()
-        th, tw = fh - 2 * r, fw - 2 * r
-        coeffs = np.ascontiguousarray(self.node_coeffs.T)          # (K, N)
-        real = np.dtype(fft_dtype)
-        if real not in (np.float32, np.float64):
-            raise ValueError(f"fft_dtype must be float32 or float64, got {fft_dtype!r}")
-        buf = np.zeros((fh, fw), dtype=real)
-        self.stats = {"tiles": 0, "node_tiles": 0}
-        for r0 in range(rows[0], rows[1], th):
-            r1 = min(r0 + th, rows[1])
-            for c0 in range(cols[0], cols[1], tw):
-                c1 = min(c0 + tw, cols[1])
-                ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
-                src = np.asarray(source_at(ir0, ir1, ic0, ic1), dtype=np.float64)
-                if on_source is not None:
-                    on_source(r0, r1, c0, c1, src[r0 - ir0:r1 - ir0, c0 - ic0:c1 - ic0])
-                idx, wts = self.weights.entries(ir0, ir1, ic0, ic1)
-                wts = wts * src.ravel()[None, :]
-                npix = wts.shape[1]
-                # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
-                present = np.bincount(idx.ravel(), weights=np.abs(wts).ravel(), minlength=self.n_nodes) > 0
-                active = np.flatnonzero(present)
-                by_node = self.node_kernels is not None and (self.node_exact or active.size < self.rank)
-                if by_node:
-                    # every active node's weighted source in one scatter: (n_active, npix); an entry of weight 0
-                    # of a node without light adds 0.0 to the first active node (the sums do not change)
-                    local = np.zeros(self.n_nodes, dtype=np.int64)
-                    local[active] = np.arange(active.size)
-                    flat = local[idx] * npix + np.arange(npix)[None, :]
-                    per_node = np.bincount(flat.ravel(), weights=wts.ravel(), minlength=active.size * npix)
-                    per_node = per_node[:active.size * npix].reshape(active.size, npix)
-                orow, ocol = ir0 - (r0 - r), ic0 - (c0 - r)
-                acc = None
-                buf.fill(0.0)
-                for j, k in enumerate(active if by_node else range(self.rank)):
-                    if by_node:
-                        ck = per_node[j]
-                        otf_k = self._node_otf(int(k), fh, fw, workers, real)
-                    else:
-                        ck = np.sum(wts * coeffs[k][idx], axis=0)
-                        otf = self._otf(fh, fw, workers, real)
-                        otf_k = otf[k] if otf is not None else sfft.rfft2(self.eigen_psfs[k], s=(fh, fw),
-                                                                          workers=workers).astype(otf_dtype(real))
-                    buf[orow:orow + ir1 - ir0, ocol:ocol + ic1 - ic0] = ck.reshape(ir1 - ir0, ic1 - ic0)
-                    a = sfft.rfft2(buf, workers=workers)
-                    if acc is None:
-                        acc = a * otf_k
-                    else:
-                        acc += a * otf_k
-                self.stats["tiles"] += 1
-                self.stats["node_tiles"] += int(by_node)
-                if acc is None:                                    # no light on this tile's sources
-                    yield r0, r1, c0, c1, np.zeros((r1 - r0, c1 - c0))
-                    continue
-                full = sfft.irfft2(acc, s=(fh, fw), workers=workers)
-                yield r0, r1, c0, c1, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0]
+        hook = None if on_source is None else (lambda b, *a: on_source(*a))
+        for _, r0, r1, c0, c1, block in apply_tiles_bands([self], lambda b, *a: source_at(*a), rows, cols,
+                                                          workers=workers, on_source=hook, fft_dtype=fft_dtype):
+            yield r0, r1, c0, c1, block
+
+    def same_layout(self, other: "LowRankSVPSF") -> bool:
+        """Whether ``other`` has this operator's grid, kernel width and interpolation weights (its tiles can share
+        this one's pixel-to-node weights, :func:`apply_tiles_bands`)."""
+        a, b = self.weights, other.weights
+        if self.shape != other.shape or self.half_px != other.half_px or type(a) is not type(b):
+            return False
+        if a is b:
+            return True
+        if isinstance(a, PolarWeights):
+            na, nb = a.nodes, b.nodes
+            return (a.center_px == b.center_px and np.array_equal(na.ring_radii_px, nb.ring_radii_px)
+                    and np.array_equal(na.sectors, nb.sectors))
+        return False
 
     def _node_otf(self, n: int, fh: int, fw: int, workers, real=np.float64):
         """Transform of node ``n``'s kernel at FFT size ``(fh, fw)`` (complex of ``real``'s precision), from a
         least-recently-used cache."""
-        from collections import OrderedDict
+        with _CACHE_LOCK:                                    # tiles may run in threads (apply_tiles_bands)
+            return self._node_otf_locked(n, fh, fw, workers, real)
 
+    def _node_otf_locked(self, n: int, fh: int, fw: int, workers, real):
         key = (fh, fw, np.dtype(real).str)
         if self._node_otfs is None or self._node_otfs[0] != key:
             self._node_otfs = (key, OrderedDict())
@@ -450,10 +414,11 @@ class LowRankSVPSF:
         if nbytes > self.OTF_CACHE_BYTES:
             return None
         key = (fh, fw, np.dtype(real).str)
-        if self._otf_cache is None or self._otf_cache[0] != key:
-            otf = sfft.rfft2(self.eigen_psfs, s=(fh, fw), axes=(-2, -1), workers=workers)
-            self._otf_cache = (key, otf.astype(otf_dtype(real), copy=False))
-        return self._otf_cache[1]
+        with _CACHE_LOCK:
+            if self._otf_cache is None or self._otf_cache[0] != key:
+                otf = sfft.rfft2(self.eigen_psfs, s=(fh, fw), axes=(-2, -1), workers=workers)
+                self._otf_cache = (key, otf.astype(otf_dtype(real), copy=False))
+            return self._otf_cache[1]
 
     def release(self) -> None:
         """Drop the cached eigen-PSF and node-kernel transforms (they are rebuilt on the next use)."""
@@ -461,9 +426,161 @@ class LowRankSVPSF:
         self._node_otfs = None
 
 
+#: guards the operators' transform caches (tiles of :func:`apply_tiles_bands` may run in threads)
+_CACHE_LOCK = threading.RLock()
+
+
 def otf_dtype(real) -> np.dtype:
     """The complex dtype of a real FFT's transform in ``real``'s precision (float32 -> complex64)."""
     return np.result_type(np.dtype(real), np.complex64)
+
+
+#: bytes of real FFT input a tile transforms in one batched call (:func:`apply_tiles_bands`; the transforms take ~2x)
+BATCH_BYTES = 16 * 2**20
+
+
+def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int], np.ndarray], rows: tuple[int, int],
+                      cols: tuple[int, int], *, workers: int | None = None, on_source=None, fft_dtype=np.float64,
+                      threads: int = 1):
+    """Yield ``(b, r0, r1, c0, c1, block)``: the blurred images of several operators (e.g. one per band) on tiles
+    covering ``rows x cols``, tile-major: every operator's block of a tile before the next tile.
+
+    ``ops``: :class:`LowRankSVPSF` of one layout (:meth:`LowRankSVPSF.same_layout`: grid, kernel width, node
+    weights); the pixel-to-node weights of a tile are computed once for all of them. ``sources_at(b, r0, r1, c0,
+    c1)``: operator ``b``'s source on a rectangle inside the grid; ``on_source(b, r0, r1, c0, c1, src)``, if given,
+    receives it on each output tile's own rectangle (tiles do not overlap there).
+
+    Per tile and operator: one real FFT per term (a batch), summed in the frequency domain, and one inverse FFT.
+    The terms are the eigen-PSFs (eq. 3), or -- when the tile's light touches fewer nodes than the rank and the
+    node kernels are kept -- the node kernels themselves (eq. 2: exact, no truncation; a tile of a large grid sees
+    a few nodes), each with its node's weighted source (the tile's dense per-node weights, formed once per tile).
+    ``fft_dtype``: ``np.float32`` runs the FFTs and the frequency-domain sums in single precision (the weighted
+    sources are formed in float64; the transforms of the kernels are cast from float64 ones).
+    ``threads`` > 1: that many tiles run at once in a thread pool (each tile's FFTs on one thread; ``sources_at`` and
+    the operators' transform caches are called from those threads, ``on_source`` under a lock); the blocks come back
+    in tile order, the same numbers as one thread.
+    """
+    op0 = ops[0]
+    if any(not op0.same_layout(op) for op in ops[1:]):
+        raise ValueError("ops: every operator must share the first one's grid, kernel width and node weights")
+    real = np.dtype(fft_dtype)
+    if real not in (np.float32, np.float64):
+        raise ValueError(f"fft_dtype must be float32 or float64, got {fft_dtype!r}")
+    h, w = op0.shape
+    r = op0.half_px
+    fh, fw = op0.fft_shape()
+    th, tw = fh - 2 * r, fw - 2 * r
+    n_nodes = op0.n_nodes
+    for op in ops:
+        op.stats = {"tiles": 0, "node_tiles": 0}
+    lock = threading.Lock()
+    fft_workers = 1 if threads > 1 else workers
+
+    def run_tile(r0, r1, c0, c1):
+        ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
+        dh, dw = ir1 - ir0, ic1 - ic0
+        orow, ocol = ir0 - (r0 - r), ic0 - (c0 - r)
+        idx, wts = op0.weights.entries(ir0, ir1, ic0, ic1)
+        npix = wts.shape[1]
+        dense = None                         # (nodes with weight, npix): each node's weight, once per tile
+        out = []
+        for b, op in enumerate(ops):
+            src = np.asarray(sources_at(b, ir0, ir1, ic0, ic1), dtype=np.float64)
+            if on_source is not None:
+                with lock:                               # tiles share the coarse blocks along their edges
+                    on_source(b, r0, r1, c0, c1, src[r0 - ir0:r1 - ir0, c0 - ic0:c1 - ic0])
+            flat = src.ravel()
+            by_node = op.node_kernels is not None
+            if by_node:
+                if dense is None:
+                    near = np.flatnonzero(np.bincount(idx.ravel(), weights=np.abs(wts).ravel(),
+                                                      minlength=n_nodes) > 0)
+                    local = np.zeros(n_nodes, dtype=np.int64)
+                    local[near] = np.arange(near.size)
+                    dense = np.bincount((local[idx] * npix + np.arange(npix)[None, :]).ravel(),
+                                        weights=wts.ravel(), minlength=near.size * npix)
+                    dense = dense[:near.size * npix].reshape(near.size, npix)
+                # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
+                lit = (np.abs(dense) @ np.abs(flat)) > 0
+                by_node = op.node_exact or int(lit.sum()) < op.rank
+            if by_node:
+                terms = np.flatnonzero(lit)
+                if terms.size == 0:                                    # no light on this tile's sources
+                    out.append((b, np.zeros((r1 - r0, c1 - c0)), by_node))
+                    continue
+                acc = None
+                step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
+                for j0 in range(0, terms.size, step):                # FFTs in batches of bounded memory
+                    part = terms[j0:j0 + step]
+                    stack = np.zeros((part.size, fh, fw), dtype=real)
+                    for j, t in enumerate(part):
+                        np.multiply(dense[t].reshape(dh, dw), src, out=stack[j, orow:orow + dh, ocol:ocol + dw],
+                                    casting="same_kind")
+                    spec = sfft.rfft2(stack, workers=fft_workers)
+                    del stack
+                    for j, t in enumerate(part):
+                        term = spec[j] * op._node_otf(int(near[t]), fh, fw, fft_workers, real)
+                        if acc is None:
+                            acc = term
+                        else:
+                            acc += term
+                    del spec
+            else:
+                if not np.any(flat):
+                    out.append((b, np.zeros((r1 - r0, c1 - c0)), by_node))
+                    continue
+                # the coefficient maps c_k = sum_n a_nk w_n S (eq. 3) of a batch of eigen-PSFs at once: the tile's
+                # weighted sources as a sparse (pixels x nodes) matrix times the node coefficients
+                m = wts.shape[0]
+                ws = sp.csr_matrix(((wts * flat[None, :]).T.ravel(), idx.T.ravel(), np.arange(0, m * npix + 1, m)),
+                                   shape=(npix, n_nodes))
+                otf = op._otf(fh, fw, fft_workers, real)
+                acc = None
+                step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
+                for k0 in range(0, op.rank, step):
+                    k1 = min(op.rank, k0 + step)
+                    ck = ws @ op.node_coeffs[:, k0:k1]                              # (npix, k1 - k0)
+                    stack = np.zeros((k1 - k0, fh, fw), dtype=real)
+                    stack[:, orow:orow + dh, ocol:ocol + dw] = ck.T.reshape(k1 - k0, dh, dw)
+                    del ck
+                    spec = sfft.rfft2(stack, workers=fft_workers)
+                    del stack
+                    otf_k = otf[k0:k1] if otf is not None else sfft.rfft2(
+                        op.eigen_psfs[k0:k1], s=(fh, fw), workers=fft_workers).astype(otf_dtype(real))
+                    for j in range(k1 - k0):
+                        if acc is None:
+                            acc = spec[j] * otf_k[j]
+                        else:
+                            acc += spec[j] * otf_k[j]
+                    del spec
+            full = sfft.irfft2(acc, s=(fh, fw), workers=fft_workers)
+            out.append((b, full[2 * r:2 * r + r1 - r0, 2 * r:2 * r + c1 - c0], by_node))
+        return out
+
+    tiles = [(r0, min(r0 + th, rows[1]), c0, min(c0 + tw, cols[1]))
+             for r0 in range(rows[0], rows[1], th) for c0 in range(cols[0], cols[1], tw)]
+
+    def emit(rect, blocks):
+        for b, block, by_node in blocks:
+            ops[b].stats["tiles"] += 1
+            ops[b].stats["node_tiles"] += int(by_node)
+            yield (b, *rect, block)
+
+    if threads <= 1:
+        for rect in tiles:
+            yield from emit(rect, run_tile(*rect))
+        return
+    # tiles in a pipeline of ``threads`` threads (numpy and pocketfft release the GIL), handed back in order
+    with ThreadPoolExecutor(threads) as pool:
+        pending = deque()
+        for rect in tiles:
+            pending.append((rect, pool.submit(run_tile, *rect)))
+            if len(pending) > threads:
+                done, fut = pending.popleft()
+                yield from emit(done, fut.result())
+        while pending:
+            done, fut = pending.popleft()
+            yield from emit(done, fut.result())
 
 
 def low_rank_operator(node_kernels: np.ndarray, weights, shape: tuple[int, int], *,
@@ -639,13 +756,15 @@ class SplitSVPSF:
         if self.tail is not None:
             self.tail.release()
 
-    def apply(self, source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
+    def apply(self, source: np.ndarray, *, workers: int | None = None, fft_dtype=np.float64) -> np.ndarray:
+        """Blur ``source`` (the grid's shape): core and tail (``fft_dtype``: the FFTs' precision of both)."""
         src = np.asarray(source, dtype=np.float64)
         if src.shape != self.shape:
             raise ValueError(f"source: expected shape {self.shape}, got {src.shape}")
         out = np.empty(self.shape)
         for part, r0, r1, c0, c1, block in self.apply_tiles(lambda a, b, c, d: src[a:b, c:d], (0, self.shape[0]),
-                                                            (0, self.shape[1]), workers=workers):
+                                                            (0, self.shape[1]), workers=workers,
+                                                            fft_dtype=fft_dtype, tail_fft_dtype=fft_dtype):
             if part == "core":
                 out[r0:r1, c0:c1] = block
             else:
@@ -692,9 +811,9 @@ class SplitSVPSF:
                     self._add_blocks(out, r0, a, source_at(r0, r1, a, min(c1, a + cw)))
         return out
 
-    def tail_image(self, coarse_source: np.ndarray, *, workers: int | None = None) -> np.ndarray:
+    def tail_image(self, coarse_source: np.ndarray, *, workers: int | None = None, fft_dtype=np.float64) -> np.ndarray:
         """The tail on the coarse grid, per fine pixel (divided by ``factor²``)."""
-        return self.tail.apply(coarse_source, workers=workers) / (self.factor * self.factor)
+        return self.tail.apply(coarse_source, workers=workers, fft_dtype=fft_dtype) / (self.factor * self.factor)
 
     def tail_at(self, tail_c: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """The tail interpolated (bilinear, edge values held) onto the fine rectangle ``[r0, r1) x [c0, c1)``.
@@ -717,27 +836,56 @@ class SplitSVPSF:
 
     def apply_tiles(self, source_at: Callable[[int, int, int, int], np.ndarray], rows: tuple[int, int],
                     cols: tuple[int, int], *, workers: int | None = None, strip_rows: int = 256,
-                    fft_dtype=np.float64):
+                    fft_dtype=np.float64, tail_fft_dtype=np.float64):
         """Yield ``(part, r0, r1, c0, c1, block)``: first the core on tiles covering ``rows x cols``
         (``part == "core"``), then the tail on strips of it (``"tail"``, to be added).
 
         ``source_at(r0, r1, c0, c1)``: the fine source on a rectangle inside the grid. The source the
         core's tiles evaluate is summed into the tail's coarse grid on the way (each pixel's source is
         computed once, plus the tiles' halos and whatever of the grid lies outside ``rows x cols``).
-        ``fft_dtype``: the core's FFT precision (:meth:`LowRankSVPSF.apply_tiles`); the tail runs in float64.
+        ``fft_dtype``, ``tail_fft_dtype``: the core's and the tail's FFT precision (:func:`apply_tiles_bands`).
         """
-        coarse = np.zeros(self.tail.shape) if self.tail is not None else None
-        on_source = None if coarse is None else (lambda r0, r1, c0, c1, src: self._add_blocks(coarse, r0, c0, src))
-        for r0, r1, c0, c1, block in self.core.apply_tiles(source_at, rows, cols, workers=workers,
-                                                           on_source=on_source, fft_dtype=fft_dtype):
-            yield "core", r0, r1, c0, c1, block
-        if coarse is None:
-            return
-        self.coarse_source(source_at, strip_rows=strip_rows, skip=(rows, cols), into=coarse)
-        tail_c = self.tail_image(coarse, workers=workers)
+        for _, part, r0, r1, c0, c1, block in split_apply_tiles_bands([self], lambda b, *a: source_at(*a), rows, cols,
+                                                                      workers=workers, strip_rows=strip_rows,
+                                                                      fft_dtype=fft_dtype,
+                                                                      tail_fft_dtype=tail_fft_dtype):
+            yield part, r0, r1, c0, c1, block
+
+
+def split_apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int], np.ndarray],
+                            rows: tuple[int, int], cols: tuple[int, int], *, workers: int | None = None,
+                            strip_rows: int = 256, fft_dtype=np.float64, tail_fft_dtype=np.float64,
+                            release_tails: bool = False, threads: int = 1):
+    """:meth:`SplitSVPSF.apply_tiles` of several operators (e.g. one per band) whose cores share a layout, tile-major:
+    yield ``(b, part, r0, r1, c0, c1, block)``, first every operator's core on each tile in turn
+    (:func:`apply_tiles_bands`: a tile's pixel-to-node weights once for all), then each operator's tail on strips.
+
+    ``sources_at(b, r0, r1, c0, c1)``: operator ``b``'s fine source. Each operator's coarse plane collects its
+    core tiles' source on the way (all planes are held until the tails run; the tails run one after another;
+    ``release_tails``: each tail's cached transforms are dropped once its image is made, so they do not add up;
+    ``threads``: the cores' tiles in that many threads, :func:`apply_tiles_bands`).
+    """
+    coarse = [np.zeros(op.tail.shape) if op.tail is not None else None for op in ops]
+
+    def on_source(b, r0, r1, c0, c1, src):
+        if coarse[b] is not None:
+            ops[b]._add_blocks(coarse[b], r0, c0, src)
+
+    for b, r0, r1, c0, c1, block in apply_tiles_bands([op.core for op in ops], sources_at, rows, cols,
+                                                      workers=workers, on_source=on_source, fft_dtype=fft_dtype,
+                                                      threads=threads):
+        yield b, "core", r0, r1, c0, c1, block
+    for b, op in enumerate(ops):
+        if coarse[b] is None:
+            continue
+        op.coarse_source(lambda *a, b=b: sources_at(b, *a), strip_rows=strip_rows, skip=(rows, cols), into=coarse[b])
+        tail_c = op.tail_image(coarse[b], workers=workers, fft_dtype=tail_fft_dtype)
+        coarse[b] = None
+        if release_tails:
+            op.tail.release()
         for r0 in range(rows[0], rows[1], strip_rows):
             r1 = min(rows[1], r0 + strip_rows)
-            yield "tail", r0, r1, cols[0], cols[1], self.tail_at(tail_c, r0, r1, cols[0], cols[1])
+            yield b, "tail", r0, r1, cols[0], cols[1], op.tail_at(tail_c, r0, r1, cols[0], cols[1])
 
 
 def core_tail_window(radius_px, core_half_px: float, taper_px: float = 3.0):
