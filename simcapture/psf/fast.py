@@ -883,9 +883,11 @@ class FastRenderer:
         threads = 1 if workers is None else min(4, os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
         # a band given lazily (an object with __array__, e.g. the session's band textures) is made when its group
         # starts: the plan counts it per band of a group; an array is already resident (in the process's RSS)
-        per_band = max(self._band_source_bytes(np.shape(x), panel)
-                       + (0 if isinstance(x, np.ndarray) else int(np.prod(np.shape(x))) * np.dtype(getattr(x, "dtype", np.float64)).itemsize)
-                       for x in bands)
+        def lazy_bytes(x) -> int:
+            return 0 if isinstance(x, np.ndarray) else int(np.prod(np.shape(x))) * np.dtype(
+                getattr(x, "dtype", np.float64)).itemsize
+
+        per_band = max(self._band_source_bytes(np.shape(x), panel) + lazy_bytes(x) for x in bands)
         plan = self.plan_tiles(nb, out.itemsize, per_band, threads)
         neg = 0.0
         tot = 0.0
