@@ -860,8 +860,9 @@ class FastRenderer:
         ``region``: ``(row0, row1, col0, col1)`` film pixels: only that window of the film is convolved and
         returned, ``(B, row1 - row0, col1 - col0)``, with the whole film's support, padding and tail (the
         source outside the window still feeds it): the same numbers as that window of the full render.
-        ``fft_dtype``: the FFTs' precision (core and tail); ``None``: that of ``dtype`` (a float32 result: float32
-        FFTs, ~1.7x faster; rel. RMS 4e-8 from float64 on the core at 6000x4000).
+        ``fft_dtype``: the FFTs' precision (core and tail); ``None``: float32 (~1.7x faster at 6000x4000, ~1.2x at
+        180x120; measured against float64 FFTs: rel. RMS 4e-8 on the core at 6000x4000, 2.2e-7 on the whole image at
+        180x120, four orders below the fast path's ~0.85 % total error); ``np.float64`` for exactness checks.
         """
         self.prepare(panel)                                   # one-off (PSF map, operators): not in render_s
         t0 = time.perf_counter()
@@ -878,7 +879,7 @@ class FastRenderer:
             raise ValueError(f"region: expected (row0, row1, col0, col1) inside the {W}x{H} film with row0 < row1 "
                              f"and col0 < col1, got {region}")
         out = np.zeros((nb, q_1 - q_0, p_1 - p_0), dtype=dtype)
-        fft_dtype = (np.float32 if out.dtype == np.float32 else np.float64) if fft_dtype is None else fft_dtype
+        fft_dtype = np.float32 if fft_dtype is None else fft_dtype
         rads: list = [None] * nb                            # each band's prepared radiance while its group runs
         threads = 1 if workers is None else min(4, os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
         # a band given lazily (an object with __array__, e.g. the session's band textures) is made when its group

@@ -66,8 +66,8 @@ def test_in_focus_fast_image_is_the_pixel_integral_of_the_texels(thin_lens):
         m = fr.axial_magnification
         texel_mm = 0.7 * film.pitch_mm / m
         panel = PanelGeometry(41 * texel_mm, 33 * texel_mm, center_x_mm=0.31 * texel_mm, center_y_mm=-0.18 * texel_mm)
-        img, _ = fr.render_bands(tex[None], panel)
-        flat, _ = fr.render_bands(np.ones((1, 33, 41)), panel)
+        img, _ = fr.render_bands(tex[None], panel, fft_dtype=np.float64)   # exactness: float64 FFTs
+        flat, _ = fr.render_bands(np.ones((1, 33, 41)), panel, fft_dtype=np.float64)
         out[ss, filt] = img[0] / flat[0]                     # divide out P/J (smooth, cos^4)
     # reference: every film pixel's preimage (a box of pitch / m: the thin lens has no distortion), in texels
     x = (np.arange(film.width_px) - (film.width_px - 1) / 2) * film.pitch_mm / m

@@ -160,9 +160,9 @@ def test_region_equals_that_window_of_the_full_render(thin_lens):
     fr = _renderer(thin_lens, film)
     panel = PanelGeometry(900.0, 600.0)
     disp = np.random.default_rng(3).random((1, 40, 60))
-    full, _ = fr.render_bands(disp, panel)
+    full, _ = fr.render_bands(disp, panel, fft_dtype=np.float64)   # the window logic, exactly
     win = (20, 41, 33, 70)
-    part, _ = fr.render_bands(disp, panel, region=win)
+    part, _ = fr.render_bands(disp, panel, region=win, fft_dtype=np.float64)
     assert part.shape == (1, 21, 37)
     np.testing.assert_allclose(part, full[:, 20:41, 33:70], rtol=1e-9, atol=1e-12 * full.max())
     with pytest.raises(ValueError, match="region"):

@@ -101,10 +101,13 @@ def test_zero_and_saturating_images(thin_lens):
     zero, info = fr.render_bands(np.zeros((1, 20, 24)), panel)
     assert np.all(zero == 0.0) and info["negative_energy_fraction"] == 0.0
     base = np.random.default_rng(1).random((1, 20, 24))
-    one, _ = fr.render_bands(base, panel)
-    big, _ = fr.render_bands(base * 1e12, panel)        # far beyond any display: still linear, finite
-    assert np.all(np.isfinite(big))
-    np.testing.assert_allclose(big, one * 1e12, rtol=ENERGY_RTOL, atol=1e-12 * big.max())
+    # far beyond any display: still linear and finite, exactly with float64 FFTs, to float32 rounding by default
+    # (FFT rounding is relative to the image's largest value: float32's ~1e-7 x log2 of the transform size)
+    for fft_dtype, rtol, atol in ((np.float64, ENERGY_RTOL, 1e-12), (None, 0.0, 2e-6)):
+        one, _ = fr.render_bands(base, panel, fft_dtype=fft_dtype)
+        big, _ = fr.render_bands(base * 1e12, panel, fft_dtype=fft_dtype)
+        assert np.all(np.isfinite(big))
+        np.testing.assert_allclose(big, one * 1e12, rtol=rtol, atol=atol * big.max())
     with pytest.raises(ValueError, match="finite"):
         fr.render_bands(np.full((1, 20, 24), np.nan), panel)
 
