@@ -475,6 +475,21 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
         op.stats = {"tiles": 0, "node_tiles": 0}
     lock = threading.Lock()
     fft_workers = 1 if threads > 1 else workers
+    step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))       # FFT planes per batch
+    local = threading.local()
+
+    def zero_padded(n, geom):
+        """``n`` FFT planes of this thread, zero outside the tile's rectangle ``geom`` (its inside is overwritten by
+        the caller): one buffer reused across batches and tiles (no fresh pages per batch), re-zeroed only when the
+        rectangle changes."""
+        buf = getattr(local, "buf", None)
+        if buf is None:
+            buf = local.buf = np.zeros((step, fh, fw), dtype=real)
+            local.geom = geom
+        elif local.geom != geom:
+            buf.fill(0.0)
+            local.geom = geom
+        return buf[:n]
 
     def run_tile(r0, r1, c0, c1):
         ir0, ir1, ic0, ic1 = max(0, r0 - r), min(h, r1 + r), max(0, c0 - r), min(w, c1 + r)
@@ -509,10 +524,9 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
                     out.append((b, np.zeros((r1 - r0, c1 - c0)), by_node))
                     continue
                 acc = None
-                step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
                 for j0 in range(0, terms.size, step):                # FFTs in batches of bounded memory
                     part = terms[j0:j0 + step]
-                    stack = np.zeros((part.size, fh, fw), dtype=real)
+                    stack = zero_padded(part.size, (orow, ocol, dh, dw))
                     for j, t in enumerate(part):
                         np.multiply(dense[t].reshape(dh, dw), src, out=stack[j, orow:orow + dh, ocol:ocol + dw],
                                     casting="same_kind")
@@ -536,11 +550,10 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
                                    shape=(npix, n_nodes))
                 otf = op._otf(fh, fw, fft_workers, real)
                 acc = None
-                step = max(1, BATCH_BYTES // (fh * fw * real.itemsize))
                 for k0 in range(0, op.rank, step):
                     k1 = min(op.rank, k0 + step)
                     ck = ws @ op.node_coeffs[:, k0:k1]                              # (npix, k1 - k0)
-                    stack = np.zeros((k1 - k0, fh, fw), dtype=real)
+                    stack = zero_padded(k1 - k0, (orow, ocol, dh, dw))
                     stack[:, orow:orow + dh, ocol:ocol + dw] = ck.T.reshape(k1 - k0, dh, dw)
                     del ck
                     spec = sfft.rfft2(stack, workers=fft_workers)
