@@ -480,11 +480,11 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
 
     def zero_padded(n, geom):
         """``n`` FFT planes of this thread, zero outside the tile's rectangle ``geom`` (its inside is overwritten by
-        the caller): one buffer reused across batches and tiles (no fresh pages per batch), re-zeroed only when the
-        rectangle changes."""
+        the caller): one buffer reused across batches and tiles (no fresh pages per batch; at most ``BATCH_BYTES``),
+        re-zeroed only when the rectangle changes."""
         buf = getattr(local, "buf", None)
-        if buf is None:
-            buf = local.buf = np.zeros((step, fh, fw), dtype=real)
+        if buf is None or buf.shape[0] < n:               # grown to the largest batch the thread has run
+            buf = local.buf = np.zeros((n, fh, fw), dtype=real)
             local.geom = geom
         elif local.geom != geom:
             buf.fill(0.0)
