@@ -510,9 +510,9 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
                 if dense is None:
                     near = np.flatnonzero(np.bincount(idx.ravel(), weights=np.abs(wts).ravel(),
                                                       minlength=n_nodes) > 0)
-                    local = np.zeros(n_nodes, dtype=np.int64)
-                    local[near] = np.arange(near.size)
-                    dense = np.bincount((local[idx] * npix + np.arange(npix)[None, :]).ravel(),
+                    row_of = np.zeros(n_nodes, dtype=np.int64)      # node -> its row of ``dense``
+                    row_of[near] = np.arange(near.size)
+                    dense = np.bincount((row_of[idx] * npix + np.arange(npix)[None, :]).ravel(),
                                         weights=wts.ravel(), minlength=near.size * npix)
                     dense = dense[:near.size * npix].reshape(near.size, npix)
                 # the nodes with light: a sum of |weight x source| per node (> 0 exactly where one entry is not 0)
@@ -531,7 +531,6 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
                         np.multiply(dense[t].reshape(dh, dw), src, out=stack[j, orow:orow + dh, ocol:ocol + dw],
                                     casting="same_kind")
                     spec = sfft.rfft2(stack, workers=fft_workers)
-                    del stack
                     for j, t in enumerate(part):
                         term = spec[j] * op._node_otf(int(near[t]), fh, fw, fft_workers, real)
                         if acc is None:
@@ -557,7 +556,6 @@ def apply_tiles_bands(ops: list, sources_at: Callable[[int, int, int, int, int],
                     stack[:, orow:orow + dh, ocol:ocol + dw] = ck.T.reshape(k1 - k0, dh, dw)
                     del ck
                     spec = sfft.rfft2(stack, workers=fft_workers)
-                    del stack
                     otf_k = otf[k0:k1] if otf is not None else sfft.rfft2(
                         op.eigen_psfs[k0:k1], s=(fh, fw), workers=fft_workers).astype(otf_dtype(real))
                     for j in range(k1 - k0):
